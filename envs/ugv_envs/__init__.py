@@ -1,0 +1,1 @@
+"""UGV path-tracking environments."""

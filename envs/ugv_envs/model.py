@@ -1,0 +1,220 @@
+"""The differential-drive UGV's dynamics, written once for numpy and CasADi.
+
+This is the single source of truth for the robot model (as gymnasium's ``phys2d`` and acados' ``export_*_model``):
+
+* :func:`unicycle_ode` is the paper's nominal unicycle (Section 4.1), used by the MPC as its prediction model.
+* :func:`plant_ode` is the simulated robot. It is the same unicycle, except that the turning rate follows a
+  first-order lag ``d omega/dt = (omega_cmd - omega) / tau`` (the paper's model mismatch, Appendix "Model mismatch
+  experiment"). With ``tau = 0`` the plant and the nominal model agree exactly.
+
+Every function takes numpy arrays or CasADi symbols (``SX``/``MX``/``DM``) and returns the same kind.
+
+Nominal model
+
+| index | state   | unit  |     | index | input | unit   |
+|-------|---------|-------|-----|-------|-------|--------|
+| 0     | x       | m     |     | 0     | a     | m/s^2  |
+| 1     | y       | m     |     | 1     | alpha | rad/s^2|
+| 2     | psi     | rad   |     |       |       |        |
+| 3     | v       | m/s   |     |       |       |        |
+| 4     | omega   | rad/s |     |       |       |        |
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+STATE_NAMES: tuple[str, ...] = ("x", "y", "psi", "v", "omega")
+INPUT_NAMES: tuple[str, ...] = ("a", "alpha")
+NX: int = 5
+NU: int = 2
+
+
+@dataclass(frozen=True)
+class UnicycleParams:
+    """Physical parameters of the UGV, shared by the env and its MPC."""
+
+    dt: float = 0.1
+    """Control period in seconds."""
+    v_min: float = -0.5
+    """Lowest linear velocity (command and state) in m/s; negative values allow reversing."""
+    v_max: float = 1.0
+    """Highest linear velocity in m/s."""
+    omega_max: float = 1.5
+    """Largest turning rate magnitude in rad/s; the bound is symmetric."""
+    a_max: float = 1.0
+    """Largest linear acceleration magnitude in m/s^2."""
+    alpha_max: float = 3.0
+    """Largest angular acceleration magnitude in rad/s^2."""
+    l: float = 0.2
+    """Distance of the control point P ahead of the axle centre, in m (paper Appendix "Error Coordinates")."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "dt": self.dt > 0,
+            "v_max": self.v_max > 0,
+            "v_min": self.v_min < self.v_max,
+            "omega_max": self.omega_max > 0,
+            "a_max": self.a_max > 0,
+            "alpha_max": self.alpha_max > 0,
+            "l": self.l >= 0,
+        }
+        for name, ok in checks.items():
+            value = getattr(self, name)
+            if not (ok and np.isfinite(value)):
+                raise ValueError(f"UnicycleParams.{name}={value!r} is invalid: dt, v_max, omega_max, a_max, alpha_max must be "
+                                 "finite and > 0, l >= 0, and v_min < v_max.")
+
+    @property
+    def x_lb(self) -> np.ndarray:
+        """Lower state bounds ``(5,)``; the pose is unbounded (a large finite number, see ``BOUND_INF``)."""
+        return np.array([-BOUND_INF, -BOUND_INF, -BOUND_INF, self.v_min, -self.omega_max])
+
+    @property
+    def x_ub(self) -> np.ndarray:
+        """Upper state bounds ``(5,)``."""
+        return np.array([BOUND_INF, BOUND_INF, BOUND_INF, self.v_max, self.omega_max])
+
+    @property
+    def u_lb(self) -> np.ndarray:
+        """Lower input bounds ``(2,)``."""
+        return np.array([-self.a_max, -self.alpha_max])
+
+    @property
+    def u_ub(self) -> np.ndarray:
+        """Upper input bounds ``(2,)``."""
+        return np.array([self.a_max, self.alpha_max])
+
+
+# QP solvers such as HPIPM misbehave with infinite bounds (CasADi maps them to 1e8); a large finite bound is safe.
+BOUND_INF: float = 1e4
+
+
+def _is_casadi(*args: Any) -> bool:
+    return any(isinstance(a, (ca.SX, ca.MX, ca.DM)) for a in args)
+
+
+def unicycle_ode(x: Any, u: Any) -> Any:
+    """Nominal unicycle ``x_dot = f(x, u)`` of the paper (Section 4.1).
+
+    :param x: state ``[x, y, psi, v, omega]`` (numpy ``(5,)`` or ``(B, 5)``, or a CasADi column)
+    :param u: input ``[a, alpha]`` (numpy ``(2,)`` or ``(B, 2)``, or a CasADi column)
+    :return: ``[v cos psi, v sin psi, omega, a, alpha]`` of the same kind and shape as ``x``
+    """
+    if _is_casadi(x, u):
+        return ca.vertcat(x[3] * ca.cos(x[2]), x[3] * ca.sin(x[2]), x[4], u[0], u[1])
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    psi, v, omega = x[..., 2], x[..., 3], x[..., 4]
+    return np.stack([v * np.cos(psi), v * np.sin(psi), omega, u[..., 0], u[..., 1]], axis=-1)
+
+
+def rk4_step(f: Callable[[Any, Any], Any], x: Any, u: Any, h: float) -> Any:
+    """One classical Runge-Kutta 4 step of ``x_dot = f(x, u)`` with ``u`` held constant over ``h``."""
+    k1 = f(x, u)
+    k2 = f(x + h / 2 * k1, u)
+    k3 = f(x + h / 2 * k2, u)
+    k4 = f(x + h * k3, u)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def unicycle_step(x: Any, u: Any, params: UnicycleParams, substeps: int = 1) -> Any:
+    """Discrete nominal model: integrate :func:`unicycle_ode` over one control period ``params.dt`` with RK4."""
+    h = params.dt / substeps
+    for _ in range(substeps):
+        x = rk4_step(unicycle_ode, x, u, h)
+    return x
+
+
+def control_point(x: Any, params: UnicycleParams) -> tuple[Any, Any]:
+    """Position of the control point P, a distance ``l`` ahead of the axle centre along the heading."""
+    if _is_casadi(x):
+        return x[0] + params.l * ca.cos(x[2]), x[1] + params.l * ca.sin(x[2])
+    x = np.asarray(x, dtype=float)
+    return x[..., 0] + params.l * np.cos(x[..., 2]), x[..., 1] + params.l * np.sin(x[..., 2])
+
+
+def plant_ode(z: Any, cmd_rate: Any, omega_target: Any, tau: float) -> Any:
+    """The simulated robot: the nominal unicycle with a first-order turning lag.
+
+    The plant state is the nominal state ``z = [x, y, psi, v, omega]``, where ``v`` and ``omega`` are the measured
+    body velocities. Within a control period the low-level controller ramps the linear velocity at the rate
+    ``cmd_rate[0]`` (acceleration-limited, as on the paper's robot), and the turning rate lags ``omega_target`` (the
+    ramped turning command) with time constant ``tau``:
+
+    ``z_dot = unicycle_ode(z, [a, (omega_target - omega) / tau])``
+
+    Only the lag separates it from :func:`unicycle_ode`. ``tau = 0`` (an ideal turn response) is handled by
+    :func:`plant_step`, which then sets ``omega = omega_target``.
+
+    :param z: plant state ``(5,)``
+    :param cmd_rate: ``[a, alpha_cmd]``: the ramp rates of the velocity commands over this period
+    :param omega_target: the ramped turning-rate command at this instant
+    :param tau: turning time constant in seconds, > 0
+    """
+    alpha = (omega_target - z[4]) / tau
+    if _is_casadi(z, cmd_rate, omega_target):
+        return unicycle_ode(z, ca.vertcat(cmd_rate[0], alpha))
+    return unicycle_ode(z, np.array([cmd_rate[0], alpha]))
+
+
+def command_rates(v: float, omega_cmd_prev: float, v_cmd: float, omega_cmd: float, params: UnicycleParams) -> np.ndarray:
+    """Accelerations that ramp the velocities to the new command within one control period, within the limits.
+
+    The MPC's action is ``v_cmd = v0 + a0 * dt``, so when the limits are not active the ramp reproduces the nominal
+    model's constant-acceleration input exactly.
+    """
+    a = np.clip((v_cmd - v) / params.dt, -params.a_max, params.a_max)
+    alpha = np.clip((omega_cmd - omega_cmd_prev) / params.dt, -params.alpha_max, params.alpha_max)
+    return np.array([a, alpha])
+
+
+def plant_step(
+    z: np.ndarray, omega_ramp: float, v_cmd: float, omega_cmd: float, params: UnicycleParams, tau: float, substeps: int = 10
+) -> tuple[np.ndarray, float]:
+    """Advance the simulated robot by one control period with ``substeps`` RK4 sub-steps.
+
+    :param z: plant state ``[x, y, psi, v, omega]`` (measured velocities)
+    :param omega_ramp: the low-level turning command reached at the end of the previous period
+    :param v_cmd: new linear velocity command in m/s, inside ``[v_min, v_max]``
+    :param omega_cmd: new turning-rate command in rad/s, inside ``[-omega_max, omega_max]``
+    :param tau: turning time constant in seconds, >= 0 (0: the ideal turn response of the nominal model)
+    :return: the next plant state and the new ``omega_ramp``
+    """
+    a, alpha = command_rates(z[3], omega_ramp, v_cmd, omega_cmd, params)
+    h = params.dt / substeps
+    z = np.asarray(z, dtype=float).copy()
+    for i in range(substeps):
+        if tau <= 0.0:
+            z = rk4_step(unicycle_ode, z, np.array([a, alpha]), h)
+        else:
+            z = _rk4_time_varying(z, a, alpha, omega_ramp + alpha * h * i, tau, h)
+    omega_ramp = omega_ramp + alpha * params.dt
+    # Clipping guards against round-off pushing a velocity past its limit.
+    z[3] = float(np.clip(z[3], params.v_min, params.v_max))
+    return z, float(np.clip(omega_ramp, -params.omega_max, params.omega_max))
+
+
+def _rk4_time_varying(z: np.ndarray, a: float, alpha: float, w0: float, tau: float, h: float) -> np.ndarray:
+    # The turning target ramps linearly within the sub-step: w(t) = w0 + alpha * t.
+    def f(s: np.ndarray, t: float) -> np.ndarray:
+        return plant_ode(s, np.array([a, alpha]), w0 + alpha * t, tau)
+
+    k1 = f(z, 0.0)
+    k2 = f(z + h / 2 * k1, h / 2)
+    k3 = f(z + h / 2 * k2, h / 2)
+    k4 = f(z + h * k3, h)
+    return z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def casadi_dynamics(params: UnicycleParams | None = None) -> ca.Function:
+    """The nominal model as a CasADi ``Function('f', [x, u], [x_dot])``, for the MPC."""
+    del params  # the continuous nominal model has no parameters; kept for a uniform signature
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    return ca.Function("f", [x, u], [unicycle_ode(x, u)], ["x", "u"], ["x_dot"])

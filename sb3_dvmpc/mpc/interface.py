@@ -1,0 +1,107 @@
+"""The prediction-model interface: what a robot package supplies so that :mod:`sb3_dvmpc.mpc` can plan for it.
+
+``sb3_dvmpc`` knows nothing about any particular robot. A robot package implements this protocol (structurally: it
+does not need to import ``sb3_dvmpc``), and an environment exposes it through a method ``prediction_model()`` so that
+:class:`~sb3_dvmpc.DVMPC` can find it (``VecEnv.env_method("prediction_model")``). ``ugv_envs.prediction`` is the
+reference implementation.
+
+Conventions
+-----------
+* ``nx`` MPC states ``x``, ``nu`` MPC inputs ``u``, ``nr`` reference entries ``r`` per stage.
+* The MPC plans over stages ``k = 0..N`` at the period ``dt``. ``split_observation`` returns the initial state and the
+  reference of every stage, ``ref[k]`` being the reference at time ``k * dt``. References must be continuous (angles
+  unwrapped) so that ``(ref[k+1] - ref[k]) / dt`` is the reference's rate of change, which the DMPC stage term uses.
+* ``value_input(x, r)`` maps a predicted state and its reference to the critic's input (``n_value`` entries). The same
+  map, applied to observations by ``value_input_from_obs``, gives the critic's training input: the two must agree on a
+  state the model predicts exactly.
+* All CasADi-valued members take and return ``casadi.SX``/``MX`` columns; all numpy members take ``(obs_dim,)`` or
+  ``(B, obs_dim)`` arrays.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import casadi as ca
+import numpy as np
+
+
+@runtime_checkable
+class PredictionModel(Protocol):
+    """A robot's nominal model, its references and its task, as the MPC needs them."""
+
+    nx: int
+    """Number of MPC states."""
+    nu: int
+    """Number of MPC inputs."""
+    nr: int
+    """Number of reference entries per stage."""
+    n_value: int
+    """Number of value-function inputs."""
+    dt: float
+    """Control period in seconds; the MPC's stage length."""
+    max_horizon: int
+    """Longest horizon N whose reference the observation carries (the env's preview length)."""
+    reward_is_differentiable: bool
+    """False for rewards such as the sparse box reward: modes that put the reward in the cost then refuse the model."""
+
+    def dynamics(self) -> ca.Function:
+        """The nominal continuous dynamics ``Function([x (nx), u (nu)], [x_dot (nx)])``."""
+        ...
+
+    def split_observation(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        """Initial MPC state ``(nx,)`` and stage references ``(horizon + 1, nr)`` from one observation ``(obs_dim,)``."""
+        ...
+
+    def value_input(self, x: ca.SX, ref: ca.SX) -> ca.SX:
+        """Critic input ``(n_value,)`` of a predicted state ``x (nx,)`` and its reference ``ref (nr,)``."""
+        ...
+
+    def value_input_from_obs(self, obs: Any) -> Any:
+        """Critic input ``(..., n_value)`` of observations ``(..., obs_dim)``; works on numpy arrays and torch tensors."""
+        ...
+
+    def reward(self, x: ca.SX, u: ca.SX, ref: ca.SX) -> ca.SX:
+        """The env's per-step reward as a scalar CasADi expression (maximised); only used if differentiable."""
+        ...
+
+    def tracking_error(self, x: ca.SX, ref: ca.SX, ref_rate: ca.SX) -> ca.SX:
+        """Error vector ``(n_err,)`` that the Expert MPC's diagonal quadratic cost penalises."""
+        ...
+
+    def expert_weights(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Hand-tuned diagonal weights ``(Q (n_err,), R (nu,), Q_N (n_err,))`` of the Expert MPC."""
+        ...
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Finite box bounds ``(x_lb, x_ub, u_lb, u_ub)``, enforced as hard constraints on every stage."""
+        ...
+
+    def action_from_plan(self, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
+        """Env action from the initial state and the first planned input (for the UGV: the normalised next command)."""
+        ...
+
+    def safe_action(self, x0: np.ndarray) -> np.ndarray:
+        """A safe env action when no plan is available (for the UGV: brake at the acceleration limits)."""
+        ...
+
+    def shift_state(self, x: np.ndarray, obs_prev: np.ndarray, obs_next: np.ndarray) -> np.ndarray:
+        """Express states ``(K, nx)`` planned in ``obs_prev``'s frame in ``obs_next``'s frame (identity if the MPC
+        frame is fixed). Used to shift a warm start forward by one step, and to check that it is still consistent:
+        the shifted plan's state 1 is compared with ``split_observation(obs_next)[0]``."""
+        ...
+
+    # Optional: symmetry maps for replay augmentation. Absent means no augmentation.
+    # def mirror_obs(self, obs: np.ndarray) -> np.ndarray: ...
+    # def mirror_action(self, action: np.ndarray) -> np.ndarray: ...
+
+
+def check_prediction_model(model: Any) -> None:
+    """Raise ``TypeError`` naming what is missing if ``model`` does not implement :class:`PredictionModel`."""
+    missing = [
+        name
+        for name in (*PredictionModel.__annotations__, *(m for m in dir(PredictionModel) if not m.startswith("_")))
+        if not hasattr(model, name)
+    ]
+    if missing:
+        raise TypeError(f"{type(model).__name__} is not a PredictionModel: it lacks {sorted(set(missing))}.")

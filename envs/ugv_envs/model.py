@@ -218,3 +218,25 @@ def casadi_dynamics(params: UnicycleParams | None = None) -> ca.Function:
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
     return ca.Function("f", [x, u], [unicycle_ode(x, u)], ["x", "u"], ["x_dot"])
+
+
+def action_to_command(action: Any, params: UnicycleParams) -> Any:
+    """Map a normalised action in ``[-1, 1]^2`` to the velocity command ``[v_cmd, omega_cmd]`` in physical units.
+
+    ``v_cmd`` is affine in ``action[0]`` over ``[v_min, v_max]``; ``omega_cmd = action[1] * omega_max`` (odd, so the
+    mirror symmetry negates it). Works on numpy ``(..., 2)`` arrays and CasADi columns.
+    """
+    v_mid, v_half = 0.5 * (params.v_max + params.v_min), 0.5 * (params.v_max - params.v_min)
+    if _is_casadi(action):
+        return ca.vertcat(v_mid + v_half * action[0], params.omega_max * action[1])
+    action = np.asarray(action, dtype=float)
+    return np.stack([v_mid + v_half * action[..., 0], params.omega_max * action[..., 1]], axis=-1)
+
+
+def command_to_action(command: Any, params: UnicycleParams) -> Any:
+    """Inverse of :func:`action_to_command`."""
+    v_mid, v_half = 0.5 * (params.v_max + params.v_min), 0.5 * (params.v_max - params.v_min)
+    if _is_casadi(command):
+        return ca.vertcat((command[0] - v_mid) / v_half, command[1] / params.omega_max)
+    command = np.asarray(command, dtype=float)
+    return np.stack([(command[..., 0] - v_mid) / v_half, command[..., 1] / params.omega_max], axis=-1)

@@ -51,7 +51,7 @@ class UnicycleParams:
     """Largest linear acceleration magnitude in m/s^2."""
     alpha_max: float = 3.0
     """Largest angular acceleration magnitude in rad/s^2."""
-    l: float = 0.2
+    l: float = 0.2  # noqa: E741 (the paper names it l)
     """Distance of the control point P ahead of the axle centre, in m (paper Appendix "Error Coordinates")."""
 
     def __post_init__(self) -> None:
@@ -67,8 +67,10 @@ class UnicycleParams:
         for name, ok in checks.items():
             value = getattr(self, name)
             if not (ok and np.isfinite(value)):
-                raise ValueError(f"UnicycleParams.{name}={value!r} is invalid: dt, v_max, omega_max, a_max, alpha_max must be "
-                                 "finite and > 0, l >= 0, and v_min < v_max.")
+                raise ValueError(
+                    f"UnicycleParams.{name}={value!r} is invalid: dt, v_max, omega_max, a_max, alpha_max must be "
+                    "finite and > 0, l >= 0, and v_min < v_max."
+                )
 
     @property
     def x_lb(self) -> np.ndarray:

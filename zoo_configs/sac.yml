@@ -1,0 +1,35 @@
+# SAC baseline for the UGV path-tracking envs, in RL Zoo's format (keyed by env id; `dvmpc-zoo train --algo sac`).
+#
+# Where the values come from: RL Zoo's tuned SAC entries for smooth continuous-control tasks with a 2-d action
+# (LunarLanderContinuous-v3: learning rate 7.3e-4, batch 256, ent_coef auto, tau 0.01; BipedalWalker-v3 and the
+# PyBullet tasks: gamma 0.98, tau 0.02, train_freq = gradient_steps = 8), with the budget cut to these short tasks.
+# An episode is 250 steps (25 s at dt = 0.1 s), so 50k steps are 200 episodes; the buffer keeps all of them.
+# gamma 0.98 (a 5 s horizon) is also DVMPC's value, so the returns compare.
+UGV/PathTracking-v0:
+  n_timesteps: 50000
+  policy: MlpPolicy
+  learning_rate: 7.3e-4
+  buffer_size: 50000
+  batch_size: 256
+  learning_starts: 1000
+  ent_coef: auto
+  gamma: 0.98
+  tau: 0.02
+  train_freq: 8
+  gradient_steps: 8
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+# Sparse reward (-0.5 outside the 0.1 m box): the same settings, so that only the reward differs.
+UGV/PathTrackingSparse-v0:
+  n_timesteps: 50000
+  policy: MlpPolicy
+  learning_rate: 7.3e-4
+  buffer_size: 50000
+  batch_size: 256
+  learning_starts: 1000
+  ent_coef: auto
+  gamma: 0.98
+  tau: 0.02
+  train_freq: 8
+  gradient_steps: 8
+  policy_kwargs: "dict(net_arch=[256, 256])"

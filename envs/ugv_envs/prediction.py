@@ -1,0 +1,209 @@
+"""The UGV's prediction model: what an MPC needs to plan for the robot (the ``sb3_dvmpc.mpc`` interface).
+
+This implements ``sb3_dvmpc.mpc.interface.PredictionModel`` structurally; it does not import ``sb3_dvmpc``.
+
+Frames and states
+-----------------
+The MPC plans in the **current reference frame**: origin at the reference pose at time t, x axis along
+``psi_ref(t)``. Its state is ``x = [x, y, psi, v, omega]`` of the axle centre, where ``v, omega`` are the **last
+velocity command** ``obs[5:7]`` (the robot's input, which the MPC's accelerations integrate), not the lagged
+measurement: a prototype that started from the measured velocities failed even as Expert MPC. The input is
+``u = [a, alpha]``. The stage reference ``ref[k] = (x_r, y_r, psi_r)`` is the preview pose k (``ref[0] = 0``).
+
+Value input
+-----------
+``[x_e, y_e, psi_e, v, omega]``: the Frenet error of the control point P w.r.t. the stage's reference pose, and the
+MPC's velocity states. On an observation that is ``obs[..., [0, 1, 2, 5, 6]]``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ugv_envs.model import NU, NX, UnicycleParams, casadi_dynamics, command_to_action
+
+# Observation layout (the team contract; ugv_envs.frenet holds the same constants).
+N_ERR: int = 5
+CMD_SLICE: slice = slice(5, 7)
+PREVIEW_START: int = 7
+VALUE_INDEX: tuple[int, ...] = (0, 1, 2, 5, 6)
+"""Observation entries that form the value input."""
+
+REWARDS: tuple[str, ...] = ("dense", "sparse")
+
+# Expert MPC weights, on the tracking error [x_e, y_e, psi_e, v - v_ref, omega - omega_ref] and the inputs [a, alpha].
+# Chosen by the grid search in benchmarks/classic_tracking.py (tau = 0, every path; see its JSON and the README).
+EXPERT_Q: tuple[float, ...] = (5.0, 5.0, 0.5, 0.1, 0.1)
+EXPERT_R: tuple[float, ...] = (0.01, 0.01)
+EXPERT_QN: tuple[float, ...] = (5.0, 5.0, 0.5, 0.1, 0.1)
+
+
+class UGVPredictionModel:
+    """The nominal unicycle, the preview reference and the tracking task of the UGV envs.
+
+    :param params: the robot's physical parameters (the env's)
+    :param preview_steps: the env's preview length P; the longest horizon the observation supports
+    :param reward: ``"dense"`` (``-(x_e^2 + y_e^2)``, differentiable) or ``"sparse"`` (``-0.5`` outside the 0.1 m box)
+    """
+
+    nx: int = NX
+    nu: int = NU
+    nr: int = 3
+    n_value: int = 5
+    value_input_scale: tuple[float, ...] = (0.5, 0.5, 1.0, 0.5, 1.0)
+    """Typical magnitudes of the value input, a suggested ``ValueSpec.input_scale``."""
+
+    def __init__(self, params: UnicycleParams | None = None, preview_steps: int = 20, reward: str = "dense") -> None:
+        if reward not in REWARDS:
+            raise ValueError(f"reward={reward!r} is not allowed; allowed: {REWARDS}.")
+        if isinstance(preview_steps, bool) or not isinstance(preview_steps, (int, np.integer)) or preview_steps < 1:
+            raise ValueError(f"preview_steps={preview_steps!r} must be an int >= 1.")
+        self.params = params if params is not None else UnicycleParams()
+        self.preview_steps = int(preview_steps)
+        self.reward_type = reward
+
+    def __repr__(self) -> str:
+        return f"UGVPredictionModel(params={self.params!r}, preview_steps={self.preview_steps}, reward={self.reward_type!r})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, UGVPredictionModel) and (
+            (self.params, self.preview_steps, self.reward_type) == (other.params, other.preview_steps, other.reward_type)
+        )
+
+    def __hash__(self) -> int:
+        return hash((self.params, self.preview_steps, self.reward_type))
+
+    @property
+    def dt(self) -> float:
+        """Control period in seconds."""
+        return self.params.dt
+
+    @property
+    def max_horizon(self) -> int:
+        """The preview length: the observation carries the reference for at most this many stages."""
+        return self.preview_steps
+
+    @property
+    def reward_is_differentiable(self) -> bool:
+        """Only the dense reward can be a cost term."""
+        return self.reward_type == "dense"
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of the observations this model reads."""
+        return PREVIEW_START + 3 * self.preview_steps
+
+    # ---- dynamics and the observation ------------------------------------------------------------------------------
+
+    def dynamics(self) -> ca.Function:
+        """The nominal unicycle ``Function([x (5), u (2)], [x_dot (5)])``."""
+        return casadi_dynamics(self.params)
+
+    def _check_obs(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=float)
+        if obs.shape != (self.obs_dim,):
+            raise ValueError(
+                f"observation has shape {obs.shape}; expected ({self.obs_dim},) (preview_steps={self.preview_steps})."
+            )
+        return obs
+
+    def split_observation(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        """Initial MPC state ``(5,)`` (axle centre in the reference frame, last command) and references ``(N+1, 3)``."""
+        if not 1 <= horizon <= self.preview_steps:
+            raise ValueError(f"horizon={horizon} is outside the allowed range 1..{self.preview_steps} (the preview length).")
+        obs = self._check_obs(obs)
+        x_e, y_e, psi_e = obs[0], obs[1], obs[2]
+        l = self.params.l  # noqa: E741
+        x0 = np.array([x_e - l * np.cos(psi_e), y_e - l * np.sin(psi_e), psi_e, obs[CMD_SLICE][0], obs[CMD_SLICE][1]])
+        ref = np.zeros((horizon + 1, 3))
+        ref[1:] = obs[PREVIEW_START : PREVIEW_START + 3 * horizon].reshape(horizon, 3)
+        return x0, ref
+
+    # ---- the task ------------------------------------------------------------------------------------------------
+
+    def _frenet(self, x: Any, ref: Any) -> tuple[Any, Any, Any]:
+        # Control point P expressed in the stage reference's frame; psi_e wrapped smoothly (atan2 is smooth off +-pi).
+        l = self.params.l  # noqa: E741
+        dx = x[0] + l * ca.cos(x[2]) - ref[0]
+        dy = x[1] + l * ca.sin(x[2]) - ref[1]
+        c, s = ca.cos(ref[2]), ca.sin(ref[2])
+        dpsi = x[2] - ref[2]
+        return c * dx + s * dy, -s * dx + c * dy, ca.atan2(ca.sin(dpsi), ca.cos(dpsi))
+
+    def value_input(self, x: ca.SX, ref: ca.SX) -> ca.SX:
+        """``[x_e, y_e, psi_e, v, omega]`` of a predicted state w.r.t. its stage reference."""
+        x_e, y_e, psi_e = self._frenet(x, ref)
+        return ca.vertcat(x_e, y_e, psi_e, x[3], x[4])
+
+    def value_input_from_obs(self, obs: Any) -> Any:
+        """``obs[..., [0, 1, 2, 5, 6]]`` for numpy arrays or torch tensors ``(..., obs_dim)``."""
+        return obs[..., list(VALUE_INDEX)]
+
+    def reward_residuals(self, x: ca.SX, u: ca.SX, ref: ca.SX) -> ca.SX | None:
+        """``r`` with ``reward = -|r|^2`` (the dense reward is least squares in ``(x_e, y_e)``), else ``None``."""
+        del u
+        if self.reward_type != "dense":
+            return None
+        x_e, y_e, _ = self._frenet(x, ref)
+        return ca.vertcat(x_e, y_e)
+
+    def reward(self, x: ca.SX, u: ca.SX, ref: ca.SX) -> ca.SX:
+        """The env's reward of a state (paper appendix B): dense ``-(x_e^2 + y_e^2)``, sparse ``-0.5`` outside the box."""
+        del u
+        x_e, y_e, _ = self._frenet(x, ref)
+        if self.reward_type == "dense":
+            return -(x_e**2 + y_e**2)
+        return ca.if_else(ca.logic_or(ca.fabs(x_e) > 0.1, ca.fabs(y_e) > 0.1), -0.5, 0.0)
+
+    def tracking_error(self, x: ca.SX, ref: ca.SX, ref_rate: ca.SX) -> ca.SX:
+        """``[x_e, y_e, psi_e, v - v_ref, omega - omega_ref]``; the reference's speed and turn rate from its rate."""
+        x_e, y_e, psi_e = self._frenet(x, ref)
+        v_ref = ca.cos(ref[2]) * ref_rate[0] + ca.sin(ref[2]) * ref_rate[1]
+        return ca.vertcat(x_e, y_e, psi_e, x[3] - v_ref, x[4] - ref_rate[2])
+
+    def expert_weights(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Diagonal weights ``(Q (5,), R (2,), Q_N (5,))`` of the Expert MPC (see ``EXPERT_Q`` for how they were chosen)."""
+        return np.array(EXPERT_Q), np.array(EXPERT_R), np.array(EXPERT_QN)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(x_lb, x_ub, u_lb, u_ub)``: velocity and acceleration limits; the pose bounded by a large finite number."""
+        p = self.params
+        return p.x_lb, p.x_ub, p.u_lb, p.u_ub
+
+    # ---- actions and the warm start ------------------------------------------------------------------------------
+
+    def action_from_plan(self, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
+        """The normalised next command ``command_to_action([v0 + a0 dt, omega0 + alpha0 dt])``, clipped to [-1, 1]."""
+        cmd = np.array([x0[3] + u0[0] * self.dt, x0[4] + u0[1] * self.dt])
+        return np.clip(command_to_action(cmd, self.params), -1.0, 1.0)
+
+    def safe_action(self, x0: np.ndarray) -> np.ndarray:
+        """Brake: move both commands toward zero at the acceleration limits."""
+        p = self.params
+        v = np.sign(x0[3]) * max(abs(x0[3]) - p.a_max * p.dt, 0.0)
+        w = np.sign(x0[4]) * max(abs(x0[4]) - p.alpha_max * p.dt, 0.0)
+        cmd = np.array([np.clip(v, p.v_min, p.v_max), np.clip(w, -p.omega_max, p.omega_max)])
+        return np.clip(command_to_action(cmd, p), -1.0, 1.0)
+
+    def shift_state(self, x: np.ndarray, obs_prev: np.ndarray, obs_next: np.ndarray) -> np.ndarray:
+        """Re-express states ``(K, 5)`` from ``obs_prev``'s reference frame in the next one.
+
+        The reference is time-parameterised, so the next frame is ``obs_prev``'s preview pose 1. Headings are then
+        shifted by a multiple of 2 pi so that the first row's is nearest to ``obs_next``'s (wrapped) heading error,
+        so that a plan compares with the next initial state although the observation wraps angles.
+        """
+        obs_prev = self._check_obs(obs_prev)
+        obs_next = self._check_obs(obs_next)
+        dx, dy, dpsi = obs_prev[PREVIEW_START : PREVIEW_START + 3]
+        x = np.array(x, dtype=float, copy=True)
+        c, s = np.cos(dpsi), np.sin(dpsi)
+        px, py = x[..., 0] - dx, x[..., 1] - dy
+        x[..., 0] = c * px + s * py
+        x[..., 1] = -s * px + c * py
+        x[..., 2] = x[..., 2] - dpsi
+        first = x[0, 2] if x.ndim == 2 else x[2]
+        x[..., 2] -= 2 * np.pi * np.round((first - obs_next[2]) / (2 * np.pi))
+        return x

@@ -1,0 +1,93 @@
+"""Options of the MPC actor, validated at construction (``dataclasses.replace`` re-validates)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+MODES: tuple[str, ...] = ("naive", "expert", "tdmpc", "dmpc")
+"""The objectives (see :mod:`sb3_dvmpc.mpc.costs`)."""
+VALUE_MODES: tuple[str, ...] = ("tdmpc", "dmpc")
+"""Modes whose cost contains the learned value."""
+QP_SOLVERS: tuple[str, ...] = ("hpipm", "qpoases", "osqp", "piqp", "proxqp", "daqp")
+"""CasADi ``conic`` plugins that pass this package's tests (``hpipm`` exploits the OCP structure)."""
+VALUE_CURVATURES: tuple[str, ...] = ("gauss_newton", "outer_product")
+"""How the QP approximates the Hessian of the terminal value term ``c = -w gamma^N V``.
+
+``"outer_product"``: ``g g^T`` with ``g = grad c``; ``"gauss_newton"``: the Gauss-Newton form of the least-squares
+rewrite ``c = (sqrt(c))^2``, i.e. ``g g^T / (2 max(c, value_curvature_floor))``. Both are PSD; the second stays
+scale-consistent (it does not grow with the square of the value's magnitude)."""
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    """Options of :class:`~sb3_dvmpc.mpc.sqp.MpcSolver` (the OCP, the SQP and the QP solver)."""
+
+    mode: str = "tdmpc"
+    """Objective, one of ``MODES``: ``naive`` (reward as stage and terminal cost), ``expert`` (the model's hand-tuned
+    diagonal quadratic cost), ``tdmpc`` (reward stage cost + terminal value, paper eq. 3), ``dmpc`` (Lie-derivative
+    value stage cost + terminal value, paper eq. 5)."""
+    horizon: int = 20
+    """Number of shooting intervals N, 1 <= N <= the model's ``max_horizon``."""
+    qp_solver: str = "hpipm"
+    """CasADi conic plugin, one of ``QP_SOLVERS``. ``hpipm`` is the default: its cost grows linearly in N (see
+    ``benchmarks/mpc_speed.py``); ``qpoases`` is the paper's solver."""
+    qp_options: Mapping[str, Any] = field(default_factory=dict)
+    """Extra plugin options merged over this package's defaults for the chosen solver (e.g. ``{"hpipm": {...}}``)."""
+    sqp_iterations: int = 1
+    """SQP iterations (QPs) per control step from a warm start; 1 is the real-time iteration."""
+    cold_start_iterations: int = 3
+    """SQP iterations when there is no usable warm start (episode start, unrelated observation, after a failure)."""
+    mu: float = 1e-3
+    """Levenberg-Marquardt damping added to the Gauss-Newton Hessian, ``mu * I``; > 0 keeps the QP strictly convex."""
+    gamma: float = 0.98
+    """Discount of the stage and terminal terms (``gamma^k``) in the reward and value modes, in (0, 1]."""
+    reward_weight: float = 0.0
+    """dmpc only: weight of ``-reward`` added as a stage cost beside the value terms (0 is the paper's DMPC)."""
+    terminal_value_weight: float = 1.0
+    """Factor on the terminal value term ``-gamma^N V(x_N)`` in tdmpc and dmpc, >= 0."""
+    value_curvature: str = "gauss_newton"
+    """Hessian approximation of the terminal value term, one of ``VALUE_CURVATURES``."""
+    value_curvature_floor: float = 0.05
+    """Floor ``eps`` in ``max(c, eps)`` of the Gauss-Newton value curvature, > 0 (bounds the curvature near V = 0)."""
+    input_weight: float = 0.0
+    """Optional regulariser ``input_weight * |u_k|^2`` on every stage's input in every mode, >= 0 (e.g. to anchor
+    DMPC on sparse rewards)."""
+    rk4_substeps: int = 1
+    """RK4 steps per shooting interval, >= 1."""
+    warm_start_tolerance: float = 0.2
+    """A warm start is reused only if the shifted previous plan's state 1 is within this max-norm distance (state
+    units: m, rad, m/s, rad/s) of the new initial state; otherwise the solver cold-starts."""
+    jit: bool = False
+    """Compile the step function with CasADi's JIT (needs a C compiler; seconds of compile time)."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"MpcSettings.mode={self.mode!r} is not allowed; allowed: {MODES}.")
+        if self.qp_solver not in QP_SOLVERS:
+            raise ValueError(f"MpcSettings.qp_solver={self.qp_solver!r} is not allowed; allowed: {QP_SOLVERS}.")
+        if self.value_curvature not in VALUE_CURVATURES:
+            raise ValueError(
+                f"MpcSettings.value_curvature={self.value_curvature!r} is not allowed; allowed: {VALUE_CURVATURES}."
+            )
+        if not isinstance(self.qp_options, Mapping):
+            raise ValueError(f"MpcSettings.qp_options={self.qp_options!r} must be a mapping of plugin options.")
+        ints = {"horizon": 1, "sqp_iterations": 1, "cold_start_iterations": 1, "rk4_substeps": 1}
+        for name, low in ints.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"MpcSettings.{name}={value!r} must be an int >= {low}.")
+        positive = ("mu", "value_curvature_floor", "warm_start_tolerance")
+        nonnegative = ("reward_weight", "terminal_value_weight", "input_weight")
+        for name in (*positive, *nonnegative):
+            value = getattr(self, name)
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            if not ok or (name in positive and value <= 0) or (name in nonnegative and value < 0):
+                bound = "> 0" if name in positive else ">= 0"
+                raise ValueError(f"MpcSettings.{name}={value!r} must be a finite number {bound}.")
+        if not (isinstance(self.gamma, (int, float)) and 0 < self.gamma <= 1):
+            raise ValueError(f"MpcSettings.gamma={self.gamma!r} must be in (0, 1].")
+        if not isinstance(self.jit, bool):
+            raise ValueError(f"MpcSettings.jit={self.jit!r} must be a bool.")

@@ -1,0 +1,480 @@
+"""A real-time-iteration SQP for any :class:`~sb3_dvmpc.mpc.interface.PredictionModel`.
+
+One control step:
+
+1. split the observation into the initial state ``x0`` and the stage references;
+2. take the initial guess: the previous plan of this ``env_index`` shifted by one stage into the new frame
+   (``model.shift_state``), if its state 1 lies within ``warm_start_tolerance`` of ``x0``; otherwise a cold guess
+   (``x0`` rolled out with zero input) and ``cold_start_iterations`` instead of ``sqp_iterations``;
+3. per SQP iteration, one call of a single fused CasADi function (through its buffer API, so that Python adds about a
+   microsecond) that linearises the multiple-shooting RK4 dynamics, forms the Gauss-Newton QP
+   (:mod:`sb3_dvmpc.mpc.costs` plus ``mu * I``) in the interleaved variables ``[x0 u0 x1 u1 ... xN]`` that HPIPM
+   needs, solves it with the chosen ``conic`` plugin, and returns the full step ``w + dw``;
+4. check the return code and the finiteness of the solution (several plugins report success while failing), and
+   fall back to a safe action on any failure: the shifted previous plan's input if there was a consistent one, else
+   ``model.safe_action`` (braking). Failures are counted in ``n_failures`` and drop the warm start.
+
+The value weights enter every function as one parameter vector, held in a numpy array that the buffers point at:
+:meth:`MpcSolver.set_value_parameters` only copies new numbers into it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .costs import CostBuilder, check_mode
+from .interface import PredictionModel, check_prediction_model
+from .settings import MODES, MpcSettings
+from .value import ValueSpec
+
+
+@dataclass(frozen=True)
+class MpcResult:
+    """What one control step returns (enough to apply, log and plot it)."""
+
+    action: np.ndarray
+    """Env action ``(n_act,)``; finite even when the solve failed."""
+    status: str
+    """``"solved"``, or the failure: ``"qp_failed"`` (the QP solver reported an error, e.g. infeasible),
+    ``"qp_inaccurate"`` (it claimed success but its step violates the constraints), ``"non_finite"`` (NaN/inf in the
+    QP data, the step or the action) or ``"linearisation_failed"``."""
+    success: bool
+    """True if every SQP iteration succeeded."""
+    solve_time: float
+    """Wall time of the whole step in seconds, Python included."""
+    iterations: int
+    """SQP iterations (QPs) run."""
+    x_plan: np.ndarray
+    """Planned states ``(N+1, nx)`` (on failure: the fallback plan)."""
+    u_plan: np.ndarray
+    """Planned inputs ``(N, nu)`` (on failure: the fallback plan)."""
+    cost: float = math.nan
+    """The cost (of the mode's objective) at the last linearisation point; NaN on failure."""
+    warm_started: bool = False
+    """True if the step started from the shifted previous plan."""
+
+
+_QP_DEFAULTS: dict[str, dict[str, Any]] = {
+    # Finite "infinity": HPIPM misbehaves with CasADi's 1e8 default (max-iteration failures).
+    "hpipm": {"inf": 1e4, "hpipm": {"iter_max": 100, "mode": "balance", "warm_start": 0}},
+    # Without enableEqualities qpOASES is 7-10x slower on the gap equalities.
+    "qpoases": {"enableEqualities": True, "printLevel": "none", "sparse": True, "schur": False},
+    "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10000, "polish": True}},
+    "piqp": {"piqp": {"verbose": False}},
+    "proxqp": {"proxqp": {"eps_abs": 1e-8, "max_iter": 10000}},
+    "daqp": {},
+}
+
+
+def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in extra.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+class _Buffered:
+    """A CasADi function with numpy arrays bound to its buffer: ``arrays[i]`` in, ``outs[j]`` out."""
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = fn
+        self.buffer, self._eval = fn.buffer()
+        self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.outs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        for i, a in enumerate(self.args):
+            self.buffer.set_arg(i, memoryview(a))
+        for j, r in enumerate(self.outs):
+            self.buffer.set_res(j, memoryview(r))
+
+    def __call__(self) -> int:
+        self._eval()
+        return self.buffer.ret()
+
+
+class _StepFunction:
+    """The fused SQP iteration of one mode, with numpy arrays bound to its buffer."""
+
+    _FEAS_TOL: float = 1e-5
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = fn
+        self._buf, self._eval = fn.buffer()
+        self.w, self.x0, self.ref, self.theta = (np.zeros(fn.nnz_in(i)) for i in range(4))
+        for i, a in enumerate((self.w, self.x0, self.ref, self.theta)):
+            self._buf.set_arg(i, memoryview(a))
+        self.outs = {name: np.zeros(fn.nnz_out(name)) for name in fn.name_out()}
+        for i, name in enumerate(fn.name_out()):
+            self._buf.set_res(i, memoryview(self.outs[name]))
+        self.w_next, self.cost, self.violation = self.outs["w_next"], self.outs["cost"], self.outs["violation"]
+
+    def iterate(self) -> str:
+        """One SQP iteration in place (``w <- w + dw``); returns ``"solved"`` or the failure."""
+        try:
+            self._eval()
+        except RuntimeError:
+            return "qp_failed"  # error_on_fail: the plugin reported a failure (e.g. infeasible)
+        if self._buf.ret() != 0:
+            return "qp_failed"
+        w_next = self.w_next
+        if not math.isfinite(w_next.sum() + self.cost[0]):
+            return "non_finite"
+        # Several plugins report success while failing: check the step's feasibility ourselves.
+        if self.violation[0] > self._FEAS_TOL:
+            return "qp_inaccurate"
+        self.w[:] = w_next
+        return "solved"
+
+
+@dataclass
+class _WarmStart:
+    x: np.ndarray  # (N+1, nx)
+    u: np.ndarray  # (N, nu)
+    obs: np.ndarray  # the observation the plan was made for
+
+
+class MpcSolver:
+    """RTI-SQP MPC over a prediction model, in the mode that ``settings.mode`` names.
+
+    :param model: the robot's prediction model (see :class:`~sb3_dvmpc.mpc.interface.PredictionModel`)
+    :param settings: the options (see :class:`~sb3_dvmpc.mpc.settings.MpcSettings`)
+    :param value_spec: the value architecture; required in the modes ``tdmpc`` and ``dmpc``. Until
+        :meth:`set_value_parameters` is called the weights are zero (a constant value).
+
+    The CasADi functions are built lazily, once per mode, and never pickled: pickling keeps ``(model, settings,
+    value_spec, value_parameters)`` and the unpickled solver rebuilds what it needs (warm starts are not kept).
+    """
+
+    def __init__(
+        self, model: PredictionModel, settings: MpcSettings | None = None, value_spec: ValueSpec | None = None
+    ) -> None:
+        settings = settings if settings is not None else MpcSettings()
+        check_prediction_model(model)
+        if not isinstance(settings, MpcSettings):
+            raise TypeError(f"settings must be an MpcSettings, got {type(settings).__name__}.")
+        if settings.horizon > model.max_horizon:
+            raise ValueError(
+                f"MpcSettings.horizon={settings.horizon} is outside the allowed range 1..{model.max_horizon} "
+                "(the model's max_horizon, e.g. the env's preview length)."
+            )
+        check_mode(model, settings, value_spec)
+        self._model = model
+        self._settings = settings
+        self._value_spec = value_spec
+        self._theta = np.zeros(value_spec.n_params if value_spec is not None else 0)
+        self.n_failures = 0
+        """Total failed control steps (each one gave a safe action)."""
+        self._init_runtime()
+
+    def _init_runtime(self) -> None:
+        self._steps: dict[str, _StepFunction] = {}
+        self._warm: dict[int, _WarmStart] = {}
+        self._aux: dict[str, _Buffered] = {}
+
+    # ---- pickling: keep what rebuilds the solver, never CasADi objects -----------------------------------------
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {
+            "model": self._model,
+            "settings": self._settings,
+            "value_spec": self._value_spec,
+            "theta": self._theta.copy(),
+            "n_failures": self.n_failures,
+        }
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self._model = state["model"]
+        self._settings = state["settings"]
+        self._value_spec = state["value_spec"]
+        self._theta = np.asarray(state["theta"], dtype=float).copy()
+        self.n_failures = state["n_failures"]
+        self._init_runtime()
+
+    # ---- properties ------------------------------------------------------------------------------------------------
+
+    @property
+    def model(self) -> PredictionModel:
+        """The prediction model."""
+        return self._model
+
+    @property
+    def settings(self) -> MpcSettings:
+        """The settings (the current mode included)."""
+        return self._settings
+
+    @property
+    def value_spec(self) -> ValueSpec | None:
+        """The value architecture, or None."""
+        return self._value_spec
+
+    @property
+    def horizon(self) -> int:
+        """The horizon N."""
+        return self._settings.horizon
+
+    @property
+    def mode(self) -> str:
+        """The objective; assigning another mode validates it (its functions are built on first use, then cached)."""
+        return self._settings.mode
+
+    @mode.setter
+    def mode(self, mode: str) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode={mode!r} is not allowed; allowed: {MODES}.")
+        settings = replace(self._settings, mode=mode)
+        check_mode(self._model, settings, self._value_spec)
+        self._settings = settings
+        # A plan of another objective is a poor warm start; start each env fresh.
+        self._warm.clear()
+
+    @property
+    def value_parameters(self) -> np.ndarray:
+        """The current flat value weights (a copy)."""
+        return self._theta.copy()
+
+    def set_value_parameters(self, theta: np.ndarray) -> None:
+        """Load new value weights (float64 flat, the order of :func:`~sb3_dvmpc.mpc.value.flat_parameters`).
+
+        Nothing is rebuilt: the numbers are copied into the array that every step function reads.
+        """
+        theta = np.asarray(theta, dtype=np.float64)
+        if theta.shape != self._theta.shape:
+            raise ValueError(f"theta has shape {theta.shape}; the value has {self._theta.shape[0]} parameters.")
+        if not np.all(np.isfinite(theta)):
+            raise ValueError("theta contains non-finite values; refusing to load them into the MPC.")
+        np.copyto(self._theta, theta)
+        for fn in self._steps.values():
+            np.copyto(fn.theta, theta)
+
+    def reset(self, env_index: int | None = None) -> None:
+        """Drop the warm start of one env (or of all envs if ``env_index`` is None)."""
+        if env_index is None:
+            self._warm.clear()
+        else:
+            self._warm.pop(env_index, None)
+
+    # ---- building -------------------------------------------------------------------------------------------------
+
+    def _discrete_dynamics(self) -> ca.Function:
+        m, s = self._model, self._settings
+        f = m.dynamics()
+        x = ca.SX.sym("x", m.nx)
+        u = ca.SX.sym("u", m.nu)
+        h = m.dt / s.rk4_substeps
+        xn = x
+        for _ in range(s.rk4_substeps):
+            k1 = f(xn, u)
+            k2 = f(xn + h / 2 * k1, u)
+            k3 = f(xn + h / 2 * k2, u)
+            k4 = f(xn + h * k3, u)
+            xn = xn + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function("F", [x, u], [xn], ["x", "u"], ["x_next"])
+
+    def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        x_lb, x_ub, u_lb, u_ub = (np.asarray(b, dtype=float) for b in self._model.bounds())
+        n = self.horizon
+        lb = np.concatenate([np.tile(np.concatenate([x_lb, u_lb]), n), x_lb])
+        ub = np.concatenate([np.tile(np.concatenate([x_ub, u_ub]), n), x_ub])
+        if not (np.all(np.isfinite(lb)) and np.all(np.isfinite(ub))):
+            raise ValueError("model.bounds() must be finite (QP solvers misbehave with infinite bounds; use e.g. 1e4).")
+        return lb, ub
+
+    def _qp_options(self) -> dict[str, Any]:
+        s = self._settings
+        opts = _merge(_QP_DEFAULTS[s.qp_solver], dict(s.qp_options))
+        # Make a failed QP fail the fused function's evaluation, so that its return code reports it.
+        opts.update({"error_on_fail": True, "print_time": False})
+        if s.qp_solver == "hpipm":
+            m, n = self._model, self.horizon
+            opts.update({"N": n, "nx": [m.nx] * (n + 1), "nu": [m.nu] * n + [0], "ng": [0] * (n + 1)})
+        return opts
+
+    def build_step_function(self, mode: str | None = None) -> ca.Function:
+        """The fused SQP iteration of ``mode`` (default: the current one).
+
+        ``Function([w, x0, ref, theta], [w_next, cost, violation, lam_a, lam_x])``: ``w`` is the interleaved primal
+        ``[x0 u0 ... xN]``, ``ref`` the references ``(nr, N+1)``; ``w_next = w + dw`` with ``dw`` the Gauss-Newton
+        QP's solution, ``cost`` the objective at ``w``, ``violation`` the QP step's largest constraint violation
+        (checked by the caller, since several plugins report success while failing). The multipliers are outputs
+        because CasADi's HPIPM interface writes them unconditionally (an unused output crashed it).
+        """
+        m = self._model
+        settings = self._settings if mode is None else replace(self._settings, mode=mode)
+        n, nx, nu, nr = settings.horizon, m.nx, m.nu, m.nr
+        nz = nx + nu
+        costs = CostBuilder(m, settings, self._value_spec)
+        n_theta = costs.n_theta
+
+        w = ca.MX.sym("w", n * nz + nx)
+        x0 = ca.MX.sym("x0", nx)
+        ref = ca.MX.sym("ref", nr, n + 1)
+        theta = ca.MX.sym("theta", n_theta)
+
+        zz = ca.reshape(w[: n * nz], nz, n)  # (nz, N)
+        xs, us, x_n = zz[:nx, :], zz[nx:, :], w[n * nz :]
+
+        f_d = self._discrete_dynamics()
+        xs_sym, us_sym = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+        x_next = f_d(xs_sym, us_sym)
+        # Dense blocks: CasADi's HPIPM interface reads stale workspace for structural zeros of A and H (it assumes
+        # a zeroed workspace, which holds for a fresh call but not for a reused buffer).
+        jac_x, jac_u = ca.densify(ca.jacobian(x_next, xs_sym)), ca.densify(ca.jacobian(x_next, us_sym))
+        f_lin = ca.Function("F_lin", [xs_sym, us_sym], [x_next, jac_x, jac_u])
+        x_nexts, a_mats, b_mats = f_lin.map(n, "serial")(xs, us)  # (nx, N), (nx, nx N), (nx, nu N)
+
+        disc = ca.DM(settings.gamma ** np.arange(n + 1)).T  # (1, N+1)
+        stage = costs.stage_function()
+        # theta is shared by all stages (reduce_in): it is not copied N times.
+        stage_map = stage.map("stage_map", "serial", n, [4], [])
+        c_st, g_st, h_st = stage_map(xs, us, ref[:, :n], ref[:, 1:], theta, disc[:, :n])
+        c_n, g_n, h_n = costs.terminal_function()(x_n, ref[:, n], ref[:, n - 1], theta, disc[:, n])
+
+        hess = ca.diagcat(*ca.horzsplit(h_st, nz), h_n) + settings.mu * ca.MX.eye(n * nz + nx)
+        grad = ca.vertcat(ca.vec(g_st), g_n)
+        # Gap rows A_k dx_k + B_k du_k - dx_{k+1} = -(F(x_k, u_k) - x_{k+1}), in HPIPM's block layout.
+        neg_eye = ca.horzcat(-ca.MX.eye(nx), ca.MX(nx, nu))
+        rows = []
+        for k in range(n):
+            blocks = [ca.MX(nx, nz) for _ in range(n)] + [ca.MX(nx, nx)]
+            blocks[k] = ca.horzcat(a_mats[:, k * nx : (k + 1) * nx], b_mats[:, k * nu : (k + 1) * nu])
+            blocks[k + 1] = neg_eye if k + 1 < n else -ca.MX.eye(nx)
+            rows.append(ca.horzcat(*blocks))
+        a_qp = ca.vertcat(*rows)
+        gaps = ca.vec(x_nexts - ca.horzcat(xs[:, 1:], x_n))
+
+        lb, ub = self._variable_bounds()
+        lbx = ca.vertcat(x0 - w[:nx], ca.DM(lb[nx:]) - w[nx:])
+        ubx = ca.vertcat(x0 - w[:nx], ca.DM(ub[nx:]) - w[nx:])
+        cost = ca.sum2(c_st) + c_n
+        qp = ca.conic("qp", settings.qp_solver, {"h": hess.sparsity(), "a": a_qp.sparsity()}, self._qp_options())
+        sol = qp(h=hess, g=grad, a=a_qp, lba=-gaps, uba=-gaps, lbx=lbx, ubx=ubx)
+        dw = sol["x"]
+        violation = ca.mmax(
+            ca.vertcat(ca.fabs(ca.mtimes(a_qp, dw) + gaps) / (1 + ca.mmax(ca.fabs(gaps))), lbx - dw, dw - ubx, 0)
+        )
+        opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}} if settings.jit else {}
+        return ca.Function(
+            f"sqp_step_{settings.mode}",
+            [w, x0, ref, theta],
+            [w + dw, cost, violation, sol["lam_a"], sol["lam_x"]],
+            ["w", "x0", "ref", "theta"],
+            ["w_next", "cost", "violation", "lam_a", "lam_x"],
+            opts,
+        )
+
+    def _step_function(self) -> _StepFunction:
+        mode = self._settings.mode
+        fn = self._steps.get(mode)
+        if fn is None:
+            fn = _StepFunction(self.build_step_function(mode))
+            np.copyto(fn.theta, self._theta)
+            self._steps[mode] = fn
+        return fn
+
+    def _rollout(self) -> _Buffered:
+        fn = self._aux.get("rollout")
+        if fn is None:
+            m, n = self._model, self.horizon
+            f_d = self._discrete_dynamics()
+            x0 = ca.MX.sym("x0", m.nx)
+            us = ca.MX.sym("u", m.nu, n)
+            xs = f_d.mapaccum(n)(x0, us)
+            fn = _Buffered(ca.Function("rollout", [x0, us], [ca.horzcat(x0, xs)]))
+            self._aux["rollout"] = fn
+        return fn
+
+    # ---- stepping -------------------------------------------------------------------------------------------------
+
+    def _cold_plan(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        m, n = self._model, self.horizon
+        roll = self._rollout()
+        roll.args[0][:] = x0
+        roll.args[1][:] = 0.0
+        roll()
+        return roll.outs[0].reshape(n + 1, m.nx).copy(), np.zeros((n, m.nu))
+
+    def _shifted_plan(self, warm: _WarmStart, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = self.horizon
+        roll = self._rollout()
+        # The appended last stage: the old terminal state driven one step by the last planned input.
+        roll.args[0][:] = warm.x[n]
+        roll.args[1][:] = np.tile(warm.u[n - 1], n)
+        roll()
+        x_tail = roll.outs[0][self._model.nx : 2 * self._model.nx]
+        xs = np.vstack([warm.x[1:], x_tail])
+        xs = np.asarray(self._model.shift_state(xs, warm.obs, obs), dtype=float)
+        us = np.vstack([warm.u[1:], warm.u[n - 1 :]])
+        return xs, us
+
+    def step(self, obs: np.ndarray, env_index: int = 0, episode_start: bool = False) -> MpcResult:
+        """Plan from one observation ``(obs_dim,)`` and return the action and the plan.
+
+        :param obs: the env observation
+        :param env_index: which env's warm start to use and update (one per env of a VecEnv)
+        :param episode_start: True on the first step of an episode (the warm start is dropped)
+        :raises ValueError: if the observation is not finite
+        """
+        t_start = time.perf_counter()
+        obs = np.asarray(obs, dtype=float)
+        if not np.all(np.isfinite(obs)):
+            raise ValueError(f"observation contains non-finite values: {obs}")
+        m, n, s = self._model, self.horizon, self._settings
+        nx, nu = m.nx, m.nu
+        x0, ref = m.split_observation(obs, n)
+        x0 = np.asarray(x0, dtype=float)
+        fn = self._step_function()
+
+        if episode_start:
+            self._warm.pop(env_index, None)
+        warm = self._warm.get(env_index)
+        guess = None
+        if warm is not None:
+            xs, us = self._shifted_plan(warm, obs)
+            if np.max(np.abs(xs[0] - x0)) <= s.warm_start_tolerance:
+                guess = (xs, us)
+        warm_started = guess is not None
+        if guess is None:
+            guess = self._cold_plan(x0)
+        xs, us = guess
+        xs[0] = x0
+
+        nzn = n * (nx + nu)
+        fn.w[:nzn] = np.hstack([xs[:n], us]).ravel()
+        fn.w[nzn:] = xs[n]
+        fn.x0[:] = x0
+        fn.ref[:] = ref.ravel()  # (N+1, nr) row-major = CasADi's (nr, N+1) column-major
+
+        iterations = s.sqp_iterations if warm_started else s.cold_start_iterations
+        status = "solved"
+        for _ in range(iterations):
+            status = fn.iterate()
+            if status != "solved":
+                break
+        if status == "solved":
+            cost = float(fn.cost[0])
+            zz = fn.w[:nzn].reshape(n, nx + nu)
+            x_plan = np.vstack([zz[:, :nx], fn.w[None, nzn:]])
+            u_plan = zz[:, nx:].copy()
+            action = np.asarray(m.action_from_plan(x0, u_plan[0]), dtype=float)
+            if np.all(np.isfinite(action)):
+                self._warm[env_index] = _WarmStart(x_plan, u_plan, obs.copy())
+                return MpcResult(
+                    action, status, True, time.perf_counter() - t_start, iterations, x_plan, u_plan, cost, warm_started
+                )
+            status = "non_finite"
+
+        # Failure: count it, forget the warm start, and act safely.
+        self.n_failures += 1
+        self._warm.pop(env_index, None)
+        action = None
+        if warm_started:
+            action = np.asarray(m.action_from_plan(x0, us[0]), dtype=float)
+        if action is None or not np.all(np.isfinite(action)):
+            action = np.asarray(m.safe_action(x0), dtype=float)
+            xs, us = self._cold_plan(x0)
+        return MpcResult(action, status, False, time.perf_counter() - t_start, iterations, xs, us, math.nan, warm_started)

@@ -1,0 +1,168 @@
+"""The value network, written once in torch and mirrored exactly in CasADi with its weights as one parameter vector.
+
+The MPC needs the critic ``V(s)`` inside its optimisation problem, and the critic changes after every training step.
+So the CasADi copy takes the weights ``theta`` as an *input* of the function (the approach that do-mpc and l4casadi
+recommend for small MLPs): loading new weights only changes a parameter value, nothing is rebuilt.
+
+Both copies are built from one :class:`ValueSpec`:
+
+* ``s_scaled = s / input_scale`` (a fixed per-input normalisation, a buffer in torch, a constant in CasADi);
+* hidden layers ``h = act(W h + b)`` with a smooth activation (``tanh`` or ``softplus``; never ReLU, the SQP needs
+  derivatives);
+* the output ``z = W h + b`` (one unit), then ``V = -output_scale * softplus(z)`` ("nonpositive", for tasks whose
+  rewards are all <= 0, so that the value cannot promise more than zero where it extrapolates) or
+  ``V = output_scale * z`` ("linear").
+
+Parameter order (:func:`flat_parameters`): layer by layer from the input, each layer's weight matrix ``(out, in)``
+flattened row-major (torch's order) followed by its bias ``(out,)``. That is the order of ``net.parameters()``, so
+``torch.nn.utils.parameters_to_vector`` gives the same vector.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import torch
+from torch import nn
+
+ACTIVATIONS: tuple[str, ...] = ("tanh", "softplus")
+OUTPUTS: tuple[str, ...] = ("nonpositive", "linear")
+
+
+@dataclass(frozen=True)
+class ValueSpec:
+    """Architecture of the value MLP, from which both the torch net and its CasADi mirror are built."""
+
+    n_in: int
+    """Number of inputs (the prediction model's ``n_value``)."""
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layer widths; ``()`` gives an affine value."""
+    activation: str = "tanh"
+    """Hidden activation, one of ``ACTIVATIONS`` (smooth ones only: the SQP differentiates the value)."""
+    output: str = "nonpositive"
+    """``"nonpositive"``: ``V = -output_scale * softplus(z)`` (all rewards <= 0); ``"linear"``: ``V = output_scale * z``."""
+    input_scale: tuple[float, ...] | None = None
+    """Fixed per-input scale: the net reads ``s / input_scale``. ``None`` means ones."""
+    output_scale: float = 1.0
+    """Fixed factor on the output (the value's typical magnitude), so that the net's raw output stays of order 1."""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.n_in, (int, np.integer)) and self.n_in >= 1):
+            raise ValueError(f"ValueSpec.n_in={self.n_in!r} must be an int >= 1.")
+        arch = tuple(self.net_arch)
+        if any(not isinstance(w, (int, np.integer)) or w < 1 for w in arch):
+            raise ValueError(f"ValueSpec.net_arch={self.net_arch!r} must be a sequence of ints >= 1.")
+        object.__setattr__(self, "net_arch", tuple(int(w) for w in arch))
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"ValueSpec.activation={self.activation!r} is not allowed; allowed: {ACTIVATIONS}.")
+        if self.output not in OUTPUTS:
+            raise ValueError(f"ValueSpec.output={self.output!r} is not allowed; allowed: {OUTPUTS}.")
+        if self.input_scale is not None:
+            scale = tuple(float(s) for s in self.input_scale)
+            if len(scale) != self.n_in or not all(np.isfinite(s) and s > 0 for s in scale):
+                raise ValueError(
+                    f"ValueSpec.input_scale={self.input_scale!r} must hold n_in={self.n_in} finite positive numbers."
+                )
+            object.__setattr__(self, "input_scale", scale)
+        if not (np.isfinite(self.output_scale) and self.output_scale > 0):
+            raise ValueError(f"ValueSpec.output_scale={self.output_scale!r} must be finite and > 0.")
+
+    @property
+    def scale(self) -> np.ndarray:
+        """The input scale as an array ``(n_in,)``."""
+        return np.ones(self.n_in) if self.input_scale is None else np.asarray(self.input_scale, dtype=float)
+
+    @property
+    def layer_sizes(self) -> list[tuple[int, int]]:
+        """``(in, out)`` of every affine layer, the output layer included."""
+        widths = [self.n_in, *self.net_arch, 1]
+        return list(zip(widths[:-1], widths[1:], strict=True))
+
+    @property
+    def n_params(self) -> int:
+        """Length of the flat parameter vector."""
+        return sum(i * o + o for i, o in self.layer_sizes)
+
+
+class ValueNet(nn.Module):
+    """The critic ``V(s)``: an MLP over the value input, mirrored by :func:`casadi_value`.
+
+    :param spec: the architecture (see :class:`ValueSpec`)
+    """
+
+    def __init__(self, spec: ValueSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        layers: list[nn.Module] = []
+        for i, (n_in, n_out) in enumerate(spec.layer_sizes):
+            layers.append(nn.Linear(n_in, n_out))
+            if i < len(spec.layer_sizes) - 1:
+                layers.append(nn.Tanh() if spec.activation == "tanh" else nn.Softplus())
+        self.mlp = nn.Sequential(*layers)
+        # A buffer: saved with the state dict and moved with .to(), but not a trained parameter.
+        self.register_buffer("input_scale", torch.as_tensor(spec.scale, dtype=torch.float32))
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        """Value ``(...,)`` of inputs ``(..., n_in)``."""
+        z = self.mlp(s / self.input_scale).squeeze(-1)
+        if self.spec.output == "nonpositive":
+            return -self.spec.output_scale * nn.functional.softplus(z)
+        return self.spec.output_scale * z
+
+
+def flat_parameters(net: nn.Module) -> np.ndarray:
+    """The net's parameters as one float64 vector ``(n_params,)``, in the order documented in this module."""
+    return torch.nn.utils.parameters_to_vector([p.detach() for p in net.parameters()]).to(torch.float64).cpu().numpy()
+
+
+def load_flat_parameters(net: nn.Module, theta: np.ndarray | Sequence[float]) -> None:
+    """Write a flat vector (as from :func:`flat_parameters`) into the net's parameters, in place."""
+    params = list(net.parameters())
+    theta = np.asarray(theta, dtype=np.float64)
+    n = sum(p.numel() for p in params)
+    if theta.shape != (n,):
+        raise ValueError(f"theta has shape {theta.shape}; the net has {n} parameters.")
+    ref = params[0]
+    with torch.no_grad():
+        torch.nn.utils.vector_to_parameters(torch.as_tensor(theta, dtype=ref.dtype, device=ref.device), params)
+
+
+def _softplus(z: ca.SX | ca.MX) -> ca.SX | ca.MX:
+    # Overflow-free form of log(1 + exp(z)); its derivative, the sigmoid, is continuous.
+    return ca.fmax(z, 0) + ca.log1p(ca.exp(-ca.fabs(z)))
+
+
+def casadi_value_expr(spec: ValueSpec, s: ca.SX | ca.MX, theta: ca.SX | ca.MX) -> ca.SX | ca.MX:
+    """The value of input columns ``s (n_in, M)`` as a row ``(1, M)``, with weights ``theta (n_params,)``.
+
+    Several columns are evaluated as one matrix product per layer, which is how the DMPC stage terms stay fast.
+    """
+    h = s / ca.DM(spec.scale)
+    offset = 0
+    n_layers = len(spec.layer_sizes)
+    for i, (n_in, n_out) in enumerate(spec.layer_sizes):
+        # torch stores W (out, in) row-major; CasADi reshapes column-major, so read it as (in, out) and transpose.
+        w = ca.reshape(theta[offset : offset + n_in * n_out], n_in, n_out).T
+        offset += n_in * n_out
+        b = theta[offset : offset + n_out]
+        offset += n_out
+        h = ca.mtimes(w, h) + ca.repmat(b, 1, h.shape[1])
+        if i < n_layers - 1:
+            h = ca.tanh(h) if spec.activation == "tanh" else _softplus(h)
+    if spec.output == "nonpositive":
+        return -spec.output_scale * _softplus(h)
+    return spec.output_scale * h
+
+
+def casadi_value(spec: ValueSpec, sym: type = ca.SX) -> ca.Function:
+    """``Function('V', [s (n_in,), theta (n_params,)], [V (1,)])`` mirroring :class:`ValueNet` exactly.
+
+    :param spec: the architecture
+    :param sym: ``ca.SX`` (scalar graph, fastest for one input) or ``ca.MX`` (matrix graph)
+    """
+    s = sym.sym("s", spec.n_in)
+    theta = sym.sym("theta", spec.n_params)
+    return ca.Function("V", [s, theta], [casadi_value_expr(spec, s, theta)], ["s", "theta"], ["V"])

@@ -248,7 +248,8 @@ def _entry_policy_kwargs(argv: list[str], env_id: str) -> dict[str, Any]:
     parser.add_argument("-params", "--hyperparams", type=str, nargs="+", action=StoreDict)
     known, _ = parser.parse_known_args(argv)
     policy_kwargs: Any = {}
-    if known.conf_file is not None and known.conf_file.endswith((".yml", ".yaml")):
+    # A missing file is left for RL Zoo to report.
+    if known.conf_file is not None and known.conf_file.endswith((".yml", ".yaml")) and Path(known.conf_file).is_file():
         with open(known.conf_file) as f:
             entries = yaml.safe_load(f) or {}
         entry = entries.get(env_id, entries.get("default", {}))

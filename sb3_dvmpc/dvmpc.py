@@ -1,0 +1,399 @@
+"""Deep Value MPC (Karnchanachari et al., "Practical Reinforcement Learning For MPC", L4DC 2020) for SB3."""
+
+from __future__ import annotations
+
+import io
+import pathlib
+from collections import deque
+from collections.abc import Iterable
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.utils import polyak_update, safe_mean
+
+from sb3_dvmpc.buffers import SymmetricNStepReplayBuffer
+from sb3_dvmpc.policies import MpcPolicy
+
+SelfDVMPC = TypeVar("SelfDVMPC", bound="DVMPC")
+
+_DIVERGENCE_HINT = (
+    "Likely causes: a too large learning_rate, a too small beta (Jacobian penalty) or weight_decay, or a gamma too "
+    "close to 1 (n-step targets grow as 1/(1-gamma)). Knobs: lower learning_rate, raise beta, lower gamma, lower tau."
+)
+
+
+class DVMPC(OffPolicyAlgorithm):
+    """Deep Value MPC: an MPC actor (TDMPC or DMPC) with a learned value critic, the paper's Algorithm 1.
+
+    Every env step is taken by the MPC, from the first step on (no uniform random warm-up: the model knowledge is
+    what makes the method sample-efficient); ``action_noise`` adds optional exploration. Every ``train_freq`` steps
+    the critic takes ``gradient_steps`` Adam steps on
+
+    ``mean((R_n - V(s))^2) + beta * mean(||dV/ds||^2) + weight_decay * ||theta||^2``,
+
+    where ``R_n`` is the n-step return of SB3's n-step buffer bootstrapped from the Polyak target
+    ``V'``: ``R_n = sum_i gamma^i r_i + gamma^k (1 - terminated) V'(s_k)`` (paper eq. 4). The target is then
+    Polyak-averaged and the new weights are passed to the MPC's CasADi parameters.
+
+    By default the replay buffer is a :class:`~sb3_dvmpc.buffers.SymmetricNStepReplayBuffer` that mirrors every batch
+    with the prediction model's ``mirror_obs``/``mirror_action`` maps when it has them (the paper's data augmentation).
+
+    :param policy: The policy model to use (``"MpcPolicy"``)
+    :param env: The environment to learn from (if registered in Gym, can be str). Its ``prediction_model()`` method
+        supplies the MPC's model unless ``policy_kwargs["prediction_model"]`` is given.
+    :param learning_rate: Learning rate of the critic's Adam optimizer; it can be a function of the current progress
+        remaining (from 1 to 0)
+    :param buffer_size: Size of the replay buffer
+    :param learning_starts: How many env steps to collect (with the MPC) before the first critic update
+    :param batch_size: Minibatch size of each gradient step, before mirror augmentation (which doubles it)
+    :param tau: The Polyak coefficient of the target critic update (1: hard copy)
+    :param gamma: The discount factor, used by the n-step targets and, by default, by the MPC (``gamma^N`` weighs its
+        terminal value)
+    :param train_freq: Update the critic every ``train_freq`` steps (the paper's Z). Alternatively pass a tuple of
+        frequency and unit like ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many gradient steps after each rollout (see ``train_freq``); ``-1`` does as many
+        gradient steps as env steps were taken.
+    :param n_steps: Number of rewards in each bootstrapped target (the paper's n); uses SB3's n-step replay
+    :param beta: Weight of the Jacobian penalty ``mean(||dV/ds||^2)`` (the paper's gradient regularisation)
+    :param weight_decay: Weight lambda of the explicit L2 term ``||theta||^2`` in the loss (the paper's lambda)
+    :param mirror: Augment the replay samples with the prediction model's symmetry maps (only used when
+        ``replay_buffer_class`` is ``None``; no effect if the model has no ``mirror_obs``)
+    :param torch_threads: CPU threads torch may use during ``learn()`` (restored afterwards). The critic is tiny, and
+        thread synchronisation made its updates 10-100x slower with 2 threads on a loaded 2-core machine; ``None``
+        keeps torch's setting.
+    :param action_noise: The action noise type (None by default), added to the MPC's action and clipped to the
+        action space; cf. ``stable_baselines3.common.noise``
+    :param replay_buffer_class: Replay buffer class to use. If ``None``, :class:`SymmetricNStepReplayBuffer`.
+        Subclasses of ``NStepReplayBuffer`` get ``n_steps`` and ``gamma`` unless ``replay_buffer_kwargs`` sets them.
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation (e.g. ``mirror_obs`` as a
+        ``"module:function"`` string)
+    :param stats_window_size: Window size for the rollout logging (episode reward, length, tracking RMSE)
+    :param tensorboard_log: The log location for tensorboard (if None, no logging)
+    :param policy_kwargs: Additional arguments to be passed to the policy on creation: ``mode``, the value net's
+        ``net_arch``/``activation``/``value_output``, and any :class:`~sb3_dvmpc.mpc.settings.MpcSettings` field
+        (``horizon``, ``qp_solver``, ``sqp_iterations``, ``mu``, ``reward_weight``, ...). See :class:`MpcPolicy`.
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) of the critic. The MPC always runs on the CPU.
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MpcPolicy": MpcPolicy}
+    policy: MpcPolicy
+    replay_buffer: ReplayBuffer
+
+    tracking_error_key: ClassVar[str] = "tracking_error"
+    """The ``info`` entry (a scalar or a vector) whose per-episode RMS is logged as ``rollout/tracking_rmse``."""
+
+    def __init__(
+        self,
+        policy: str | type[MpcPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-3,
+        buffer_size: int = 100_000,
+        learning_starts: int = 100,
+        batch_size: int = 128,
+        tau: float = 0.005,
+        gamma: float = 0.98,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        n_steps: int = 10,
+        beta: float = 1e-3,
+        weight_decay: float = 1e-5,
+        mirror: bool = True,
+        torch_threads: int | None = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=False,
+            n_steps=n_steps,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            supported_action_spaces=(spaces.Box,),
+            support_multi_env=True,
+        )
+        checks = {
+            "gamma": 0.0 < gamma <= 1.0,
+            "tau": 0.0 < tau <= 1.0,
+            "n_steps": isinstance(n_steps, int) and n_steps >= 1,
+            "beta": beta >= 0.0,
+            "weight_decay": weight_decay >= 0.0,
+            "batch_size": isinstance(batch_size, int) and batch_size >= 1,
+            "learning_starts": isinstance(learning_starts, int) and learning_starts >= 0,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(
+                    f"DVMPC {name}={locals()[name]!r} is invalid: gamma and tau in (0, 1], n_steps and batch_size "
+                    "ints >= 1, beta, weight_decay >= 0, learning_starts an int >= 0."
+                )
+        self.beta = float(beta)
+        self.weight_decay = float(weight_decay)
+        self.mirror = bool(mirror)
+        if torch_threads is not None and (not isinstance(torch_threads, int) or torch_threads < 1):
+            raise ValueError(f"DVMPC torch_threads={torch_threads!r} must be None or an int >= 1.")
+        self.torch_threads = torch_threads
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ set-up
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        if self.policy_kwargs.get("prediction_model") is None:
+            if self.env is None:
+                raise ValueError(
+                    "DVMPC needs a prediction model: give an env with a prediction_model() method, or "
+                    "policy_kwargs={'prediction_model': ...}."
+                )
+            try:
+                self.policy_kwargs["prediction_model"] = self.env.env_method("prediction_model")[0]
+            except AttributeError as e:
+                raise ValueError(
+                    "The env has no prediction_model() method: pass policy_kwargs={'prediction_model': ...}."
+                ) from e
+        # The MPC discounts with the algorithm's gamma unless told otherwise.
+        self.policy_kwargs.setdefault("gamma", self.gamma)
+        model = self.policy_kwargs["prediction_model"]
+
+        if self.replay_buffer_class is None:
+            self.replay_buffer_class = SymmetricNStepReplayBuffer
+            defaults: dict[str, Any] = {"n_steps": self.n_steps, "gamma": self.gamma}
+            if self.mirror and hasattr(model, "mirror_obs"):
+                defaults["mirror_obs"] = model.mirror_obs
+                defaults["mirror_action"] = getattr(model, "mirror_action", None)
+            self.replay_buffer_kwargs = {**defaults, **self.replay_buffer_kwargs}
+        elif issubclass(self.replay_buffer_class, NStepReplayBuffer):
+            self.replay_buffer_kwargs = {"n_steps": self.n_steps, "gamma": self.gamma, **self.replay_buffer_kwargs}
+
+        if self.replay_buffer is None:
+            self.replay_buffer = self.replay_buffer_class(
+                self.buffer_size,
+                self.observation_space,
+                self.action_space,
+                device=self.device,
+                n_envs=self.n_envs,
+                optimize_memory_usage=self.optimize_memory_usage,
+                **self.replay_buffer_kwargs,
+            )
+        self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs)
+        self.policy = self.policy.to(self.device)
+        self._convert_train_freq()
+        self._ep_sq_error: np.ndarray = np.zeros(self.n_envs)
+        self._ep_steps: np.ndarray = np.zeros(self.n_envs, dtype=int)
+        self._tracking_rmse_buffer: deque[float] = deque(maxlen=self._stats_window_size)
+
+    # ------------------------------------------------------------------ acting
+    def _sample_action(
+        self,
+        learning_starts: int,
+        action_noise: ActionNoise | None = None,
+        n_envs: int = 1,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        # Always the MPC, also before learning_starts: SB3's uniform random warm-up would waste the model knowledge.
+        del learning_starts, n_envs
+        assert self._last_obs is not None, "self._last_obs was not set"
+        unscaled_action, _ = self.policy.predict(self._last_obs, episode_start=self._last_episode_starts)
+        scaled_action = self.policy.scale_action(unscaled_action)
+        if action_noise is not None:
+            scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
+        return self.policy.unscale_action(scaled_action), scaled_action
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        # SB3's off-policy loop does not track episode starts; the MPC needs them to drop its warm start.
+        self._last_episode_starts = np.asarray(dones, dtype=bool).copy()
+
+    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
+        super()._update_info_buffer(infos, dones)
+        if dones is None:
+            return
+        for i, info in enumerate(infos):
+            err = info.get(self.tracking_error_key)
+            if err is not None:
+                self._ep_sq_error[i] += float(np.sum(np.square(err)))
+                self._ep_steps[i] += 1
+            if dones[i]:
+                if self._ep_steps[i] > 0:
+                    self._tracking_rmse_buffer.append(float(np.sqrt(self._ep_sq_error[i] / self._ep_steps[i])))
+                self._ep_sq_error[i], self._ep_steps[i] = 0.0, 0
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, Any]:
+        if self.env is not None and len(self._ep_steps) != self.env.num_envs:
+            self._ep_sq_error, self._ep_steps = np.zeros(self.env.num_envs), np.zeros(self.env.num_envs, dtype=int)
+        if reset_num_timesteps or self._last_obs is None:
+            # The env is reset, so the MPC's warm starts are stale.
+            self.policy.reset()
+        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+
+    def dump_logs(self) -> None:
+        """Write the MPC statistics of the rollout since the last dump and the tracking RMSE, then SB3's logs."""
+        stats = self.policy.mpc_stats
+        if stats["solves"] > 0:
+            self.logger.record("mpc/solve_ms", stats["solve_ms"])
+            self.logger.record("mpc/sqp_iterations", stats["sqp_iterations"])
+        self.logger.record("mpc/failures", int(self.policy.solver.n_failures))
+        self.policy.reset_mpc_stats()
+        if len(self._tracking_rmse_buffer) > 0:
+            self.logger.record("rollout/tracking_rmse", safe_mean(list(self._tracking_rmse_buffer)))
+        super().dump_logs()
+
+    # ------------------------------------------------------------------ critic training
+    def n_step_target(self, data: ReplayBufferSamples) -> th.Tensor:
+        """The bootstrapped n-step return ``R_n (B,)`` of a batch (paper eq. 4), with the target critic.
+
+        ``data.rewards`` already holds the discounted reward sum and ``data.discounts`` the ``gamma^k`` of the
+        bootstrap (``k <= n`` when the segment stops early); ``data.dones`` masks terminations, not truncations.
+        """
+        discounts = data.discounts if data.discounts is not None else th.full_like(data.rewards, self.gamma)
+        with th.no_grad():
+            next_v = self.policy.value_target(self.policy.value_input(data.next_observations))  # (B,)
+        return data.rewards.reshape(-1) + discounts.reshape(-1) * (1.0 - data.dones.reshape(-1)) * next_v
+
+    def critic_loss(self, data: ReplayBufferSamples) -> dict[str, th.Tensor]:
+        """The critic's loss on a batch and its parts.
+
+        :return: ``loss`` (to minimise), ``mse`` (``mean((R_n - V)^2)``), ``grad_penalty`` (``mean(||dV/ds||^2)``,
+            unweighted), ``l2`` (``||theta||^2``) and ``value_mean``
+        """
+        target = self.n_step_target(data)
+        s = self.policy.value_input(data.observations)
+        if self.beta > 0:
+            s = s.detach().requires_grad_(True)
+        v = self.policy.value_net(s)  # (B,)
+        mse = th.mean((target - v) ** 2)
+        if self.beta > 0:
+            # create_graph: the penalty is differentiated again w.r.t. theta (double backprop).
+            (grad_s,) = th.autograd.grad(v.sum(), s, create_graph=True)  # (B, n_value)
+            grad_penalty = th.mean(th.sum(grad_s**2, dim=-1))
+        else:
+            grad_penalty = th.zeros((), device=v.device)
+        l2 = sum(th.sum(p**2) for p in self.policy.value_net.parameters())
+        assert isinstance(l2, th.Tensor)
+        loss = mse + self.beta * grad_penalty + self.weight_decay * l2
+        return {"loss": loss, "mse": mse, "grad_penalty": grad_penalty, "l2": l2, "value_mean": v.detach().mean()}
+
+    def train(self, gradient_steps: int, batch_size: int = 128) -> None:
+        """Take ``gradient_steps`` critic updates, Polyak-update the target, and pass the new weights to the MPC."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        logs: dict[str, list[float]] = {"critic_loss": [], "grad_penalty": [], "value_mean": [], "loss": []}
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            parts = self.critic_loss(data)
+            if not th.isfinite(parts["loss"]):
+                raise FloatingPointError(
+                    f"The critic loss became non-finite at update {self._n_updates} (mse={parts['mse'].item()}, "
+                    f"grad_penalty={parts['grad_penalty'].item()}); the MPC keeps its last finite weights. " + _DIVERGENCE_HINT
+                )
+            self.policy.optimizer.zero_grad()
+            parts["loss"].backward()
+            self.policy.optimizer.step()
+            polyak_update(self.policy.value_net.parameters(), self.policy.value_target.parameters(), self.tau)
+            logs["critic_loss"].append(parts["mse"].item())
+            logs["grad_penalty"].append(parts["grad_penalty"].item())
+            logs["value_mean"].append(parts["value_mean"].item())
+            logs["loss"].append(parts["loss"].item())
+        self.policy.set_training_mode(False)
+        try:
+            self.policy.sync_mpc()
+        except FloatingPointError as e:
+            raise FloatingPointError(f"{e} (after update {self._n_updates}). {_DIVERGENCE_HINT}") from e
+        self.logger.record("train/n_updates", self._n_updates)
+        for key, values in logs.items():
+            if values:
+                self.logger.record(f"train/{key}", float(np.mean(values)))
+
+    # ------------------------------------------------------------------ SB3 plumbing
+    def learn(
+        self: SelfDVMPC,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "DVMPC",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfDVMPC:
+        threads = th.get_num_threads()
+        if self.torch_threads is not None:
+            th.set_num_threads(self.torch_threads)
+        try:
+            return super().learn(
+                total_timesteps=total_timesteps,
+                callback=callback,
+                log_interval=log_interval,
+                tb_log_name=tb_log_name,
+                reset_num_timesteps=reset_num_timesteps,
+                progress_bar=progress_bar,
+            )
+        finally:
+            th.set_num_threads(threads)
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        # The mode may have been switched after construction; the saved model reloads in the current one.
+        self.policy_kwargs.update(self.policy.mpc_kwargs)
+        self.policy_kwargs["mode"] = self.policy.mode
+        super().save(path, exclude=exclude, include=include)
+
+    def _excluded_save_params(self) -> list[str]:
+        # Episode accumulators belong to the running envs, which are not saved either.
+        return [*super()._excluded_save_params(), "_ep_sq_error", "_ep_steps"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        # The policy's state dict holds the critic and its target; the MPC is rebuilt from policy_kwargs.
+        return ["policy", "policy.optimizer"], []

@@ -1,0 +1,285 @@
+"""The DVMPC policy: an MPC actor planning with a learned value critic.
+
+:class:`MpcPolicy` holds
+
+* the critic ``V(s)``, a :class:`~sb3_dvmpc.mpc.value.ValueNet` over the prediction model's value input,
+* its Polyak target ``V'(s)``, used for the n-step bootstrap,
+* the actor, a :class:`~sb3_dvmpc.mpc.sqp.MpcSolver` whose CasADi functions take the critic's weights as a parameter
+  vector: after a training step the new weights are passed in (:meth:`MpcPolicy.sync_mpc`), nothing is rebuilt.
+
+The policy has no gradient through the actor: only the critic is trained (see :class:`~sb3_dvmpc.DVMPC`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+
+from sb3_dvmpc.mpc.interface import PredictionModel, check_prediction_model
+from sb3_dvmpc.mpc.settings import MpcSettings
+from sb3_dvmpc.mpc.sqp import MpcSolver
+from sb3_dvmpc.mpc.value import ValueNet, ValueSpec, flat_parameters
+
+MODES: tuple[str, ...] = ("naive", "expert", "tdmpc", "dmpc")
+_MPC_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(MpcSettings))
+
+
+class MpcPolicy(BasePolicy):
+    """An MPC actor with a learned value critic (the paper's TDMPC/DMPC actor, or the Naive/Expert baselines).
+
+    :param observation_space: Observation space (a flat Box)
+    :param action_space: Action space (a Box)
+    :param lr_schedule: Learning rate schedule of the critic's optimizer
+    :param prediction_model: The robot's nominal model (a :class:`~sb3_dvmpc.mpc.interface.PredictionModel`).
+        :class:`~sb3_dvmpc.DVMPC` fills it from the env's ``prediction_model()`` method when it is not given.
+    :param mode: Actor objective, one of ``"naive"``, ``"expert"``, ``"tdmpc"`` (reward stages, value terminal) or
+        ``"dmpc"`` (value stages and terminal). Switchable after construction through :attr:`mode`.
+    :param net_arch: Hidden layer widths of the value MLP
+    :param activation: Hidden activation of the value MLP, ``"tanh"`` or ``"softplus"`` (smooth: the SQP
+        differentiates the value)
+    :param value_output: ``"nonpositive"`` (``V = -scale * softplus(z)``: for rewards that are all <= 0, so the value
+        cannot promise more than zero where it extrapolates) or ``"linear"``
+    :param value_output_scale: Fixed factor on the value's output, of the order of the returns' magnitude
+    :param value_input_scale: Fixed per-entry scale of the value input (``None``: the prediction model's
+        ``value_input_scale`` attribute if it has one, else ones)
+    :param optimizer_class: The critic's optimizer (the weight decay is an explicit loss term, see ``DVMPC``)
+    :param optimizer_kwargs: Extra keyword arguments of the optimizer, excluding the learning rate
+    :param mpc_kwargs: Fields of :class:`~sb3_dvmpc.mpc.settings.MpcSettings` (``horizon``, ``qp_solver``,
+        ``sqp_iterations``, ``mu``, ``gamma``, ``reward_weight``, ...), validated at construction. ``gamma`` defaults
+        to the algorithm's discount when built by ``DVMPC``.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        prediction_model: PredictionModel | None = None,
+        mode: str = "tdmpc",
+        net_arch: tuple[int, ...] | list[int] = (64, 64),
+        activation: str = "tanh",
+        value_output: str = "nonpositive",
+        value_output_scale: float = 1.0,
+        value_input_scale: tuple[float, ...] | list[float] | None = None,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        **mpc_kwargs: Any,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=False,
+        )
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise ValueError(f"MpcPolicy needs a flat Box observation space, got {observation_space}.")
+        if not isinstance(action_space, spaces.Box):
+            raise ValueError(f"MpcPolicy needs a Box action space, got {action_space}.")
+        if prediction_model is None:
+            raise ValueError(
+                "MpcPolicy needs a prediction model: pass policy_kwargs={'prediction_model': ...} or use an env with "
+                "a prediction_model() method."
+            )
+        check_prediction_model(prediction_model)
+        unknown = sorted(set(mpc_kwargs) - set(_MPC_FIELDS))
+        if unknown:
+            raise ValueError(
+                f"Unknown MpcPolicy keyword(s) {unknown}. Allowed: the policy's own (mode, net_arch, activation, "
+                f"value_output, value_output_scale, value_input_scale, optimizer_class, optimizer_kwargs) and the "
+                f"MpcSettings fields {list(_MPC_FIELDS)}."
+            )
+        if mode not in MODES:
+            raise ValueError(f"mode={mode!r} is not allowed; allowed modes: {MODES}.")
+        self.prediction_model = prediction_model
+        self.mpc_kwargs = dict(mpc_kwargs)
+        self.settings = MpcSettings(**{**self.mpc_kwargs, "mode": mode})
+        self._check_horizon(self.settings)
+        self.net_arch = tuple(int(w) for w in net_arch)
+        self.activation = activation
+        self.value_output = value_output
+        self.value_output_scale = float(value_output_scale)
+        if value_input_scale is None:
+            value_input_scale = getattr(prediction_model, "value_input_scale", None)
+        self.value_input_scale = None if value_input_scale is None else tuple(float(s) for s in value_input_scale)
+        self.value_spec = ValueSpec(
+            n_in=int(prediction_model.n_value),
+            net_arch=self.net_arch,
+            activation=activation,
+            output=value_output,
+            input_scale=self.value_input_scale,
+            output_scale=self.value_output_scale,
+        )
+        self.value_net = ValueNet(self.value_spec)
+        self.value_target = ValueNet(self.value_spec)
+        self.value_target.load_state_dict(self.value_net.state_dict())
+        self.value_target.requires_grad_(False)
+        self.optimizer = self.optimizer_class(self.value_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.solver = MpcSolver(prediction_model, self.settings, self.value_spec)
+        self.reset_mpc_stats()
+        self.sync_mpc()
+
+    # ------------------------------------------------------------------ actor mode and weights
+    @property
+    def mode(self) -> str:
+        """The actor's objective (``naive``, ``expert``, ``tdmpc`` or ``dmpc``); assigning it switches the MPC."""
+        return self.solver.mode
+
+    @mode.setter
+    def mode(self, mode: str) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode={mode!r} is not allowed; allowed modes: {MODES}.")
+        self.solver.mode = mode
+        self.settings = dataclasses.replace(self.settings, mode=mode)
+
+    def set_mpc_settings(self, **changes: Any) -> None:
+        """Change MPC settings after construction (e.g. ``reward_weight`` or ``sqp_iterations`` for evaluation).
+
+        Unlike :attr:`mode`, this rebuilds the MPC (its CasADi functions are built again on the next step) and drops
+        every warm start; the critic is kept. The changes are saved with the model.
+
+        :param changes: :class:`~sb3_dvmpc.mpc.settings.MpcSettings` fields and their new values
+        """
+        unknown = sorted(set(changes) - set(_MPC_FIELDS))
+        if unknown:
+            raise ValueError(f"Unknown MPC setting(s) {unknown}; allowed: {list(_MPC_FIELDS)}.")
+        mode = changes.pop("mode", self.mode)
+        if mode not in MODES:
+            raise ValueError(f"mode={mode!r} is not allowed; allowed modes: {MODES}.")
+        mpc_kwargs = {**self.mpc_kwargs, **changes}
+        settings = MpcSettings(**{**mpc_kwargs, "mode": mode})
+        self._check_horizon(settings)
+        self.solver = MpcSolver(self.prediction_model, settings, self.value_spec)
+        self.mpc_kwargs, self.settings = mpc_kwargs, settings
+        self.sync_mpc()
+
+    def _check_horizon(self, settings: MpcSettings) -> None:
+        max_horizon = self.prediction_model.max_horizon
+        if settings.horizon > max_horizon:
+            raise ValueError(
+                f"horizon={settings.horizon} exceeds the env's preview: the observation carries the reference for at "
+                f"most max_horizon={max_horizon} steps; allowed horizons: 1..{max_horizon}."
+            )
+
+    def sync_mpc(self) -> None:
+        """Pass the critic's current weights to the MPC (a parameter update, no CasADi rebuild).
+
+        :raises FloatingPointError: if a weight is not finite; the MPC keeps its previous weights.
+        """
+        theta = flat_parameters(self.value_net)
+        if not np.all(np.isfinite(theta)):
+            raise FloatingPointError(
+                f"The critic has {int(np.sum(~np.isfinite(theta)))} non-finite weights; they were not written into the "
+                "MPC. Likely causes: a too large learning_rate, a too small beta (Jacobian penalty) or a gamma too "
+                "close to 1 (the n-step targets grow as 1/(1-gamma)); lower learning_rate, raise beta or lower gamma."
+            )
+        self.solver.set_value_parameters(theta)
+
+    def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True, assign: bool = False) -> Any:  # type: ignore[override]
+        """Load the critic (and its target) and pass the weights to the MPC."""
+        result = super().load_state_dict(state_dict, strict=strict, assign=assign)
+        self.sync_mpc()
+        return result
+
+    def value_input(self, obs: th.Tensor | np.ndarray) -> th.Tensor | np.ndarray:
+        """The critic's input ``(..., n_value)`` of observations ``(..., obs_dim)``."""
+        return self.prediction_model.value_input_from_obs(obs)
+
+    def predict_value(self, obs: np.ndarray | th.Tensor, target: bool = False) -> th.Tensor:
+        """``V(s)`` (or the target's ``V'(s)``) of observations ``(..., obs_dim)``, as a tensor ``(...,)``."""
+        obs_t = th.as_tensor(obs, dtype=th.float32, device=self.device)
+        net = self.value_target if target else self.value_net
+        return net(self.value_input(obs_t))
+
+    # ------------------------------------------------------------------ acting
+    def reset_mpc_stats(self) -> None:
+        """Forget the solve statistics gathered since the last call (read them with :attr:`mpc_stats`)."""
+        self._solve_times: list[float] = []
+        self._iterations: list[int] = []
+        self._failures = 0
+
+    @property
+    def mpc_stats(self) -> dict[str, float]:
+        """Statistics of the MPC solves since :meth:`reset_mpc_stats`: median solve time in ms, mean SQP iterations,
+        failures, number of solves."""
+        n = len(self._solve_times)
+        return {
+            "solve_ms": float(np.median(self._solve_times) * 1e3) if n else float("nan"),
+            "sqp_iterations": float(np.mean(self._iterations)) if n else float("nan"),
+            "failures": float(self._failures),
+            "solves": float(n),
+        }
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """MPC action(s) for one observation ``(obs_dim,)`` or a batch ``(n_envs, obs_dim)``.
+
+        Row ``i`` of a batch is solved with the warm start of env index ``i``; ``episode_start[i]`` drops it. The
+        MPC is deterministic, so ``deterministic`` has no effect (exploration noise is added by ``DVMPC``).
+
+        :return: the actions, clipped to the action space, and ``state`` unchanged
+        """
+        del deterministic
+        if isinstance(observation, dict):
+            raise ValueError("MpcPolicy does not support Dict observations.")
+        obs = np.asarray(observation, dtype=np.float64)
+        obs_dim = self.observation_space.shape[0]  # type: ignore[index]
+        vectorized = obs.ndim == 2
+        if obs.shape[-1] != obs_dim or obs.ndim not in (1, 2):
+            raise ValueError(f"Observation of shape {obs.shape}; expected ({obs_dim},) or (n_envs, {obs_dim}).")
+        batch = obs.reshape(-1, obs_dim)
+        starts = np.zeros(len(batch), dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
+        starts = np.broadcast_to(starts.reshape(-1), (len(batch),))
+        actions = np.empty((len(batch), *self.action_space.shape), dtype=np.float32)  # type: ignore[misc]
+        for i, row in enumerate(batch):
+            result = self.solver.step(row, env_index=i, episode_start=bool(starts[i]))
+            self._solve_times.append(float(result.solve_time))
+            self._iterations.append(int(result.iterations))
+            self._failures += int(not result.success)
+            actions[i] = result.action
+        actions = np.clip(actions, self.action_space.low, self.action_space.high)  # type: ignore[attr-defined]
+        return (actions if vectorized else actions[0]), state
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        assert isinstance(observation, th.Tensor)
+        actions, _ = self.predict(observation.detach().cpu().numpy(), deterministic=deterministic)
+        return th.as_tensor(actions, device=self.device)
+
+    def reset(self, env_index: int | None = None) -> None:
+        """Drop the MPC's warm start of one env index, or of all (``None``)."""
+        self.solver.reset(env_index)
+
+    def set_training_mode(self, mode: bool) -> None:
+        """Put the critic in train or eval mode (it has no dropout or batch norm: kept for SB3's protocol)."""
+        self.value_net.train(mode)
+        self.training = mode
+
+    # ------------------------------------------------------------------ saving
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.pop("normalize_images", None)  # no images here; not a constructor argument
+        data.update(
+            prediction_model=self.prediction_model,
+            mode=self.mode,
+            net_arch=self.net_arch,
+            activation=self.activation,
+            value_output=self.value_output,
+            value_output_scale=self.value_output_scale,
+            value_input_scale=self.value_input_scale,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
+            lr_schedule=self._dummy_schedule,
+            **self.mpc_kwargs,
+        )
+        return data

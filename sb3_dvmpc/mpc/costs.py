@@ -1,17 +1,21 @@
 """The MPC objectives of the four modes, each written as a cost to minimise, with their Gauss-Newton curvature.
 
-Every mode sums stage terms ``c_k(x_k, u_k)`` for ``k = 0..N-1`` and a terminal term ``c_N(x_N)``:
+Every mode sums stage terms ``c_k(x_k, u_k)`` for ``k = 0..N-1`` and a terminal term ``c_N(x_N)``. The reward of
+step k arrives with the state it reaches (gymnasium's convention, and the UGV env's): ``r_k = r(x_{k+1}, ., ref_{k+1})``,
+discounted by ``gamma^k``. So ``R(x_j) = -gamma^(j-1) r(x_j, u_j, ref_j)`` sits on stage ``j = 1..N`` (stage 0's state is
+fixed; the terminal stage has no input and passes zeros):
 
-============  ===============================================================  ==========================================
-mode          stage cost ``c_k``                                               terminal cost ``c_N``
-============  ===============================================================  ==========================================
-``naive``     ``-gamma^k r(x_k, u_k, ref_k)``                                  ``-gamma^N r(x_N, 0, ref_N)``
-``expert``    ``e_k^T Q e_k + u_k^T R u_k`` (``e = model.tracking_error``)     ``e_N^T Q_N e_N``
-``tdmpc``     ``-gamma^k r(x_k, u_k, ref_k)``                                  ``-w_T gamma^N V(x_N)`` (paper eq. 3)
-``dmpc``      ``-gamma^k dt dV/dt (x_k, u_k) - w_r gamma^k r(x_k, u_k, ref_k)``  ``-w_T gamma^N V(x_N)`` (paper eq. 5)
-============  ===============================================================  ==========================================
+==========  =========================================================  ============================================
+mode        stage cost ``c_k``                                         terminal cost ``c_N``
+==========  =========================================================  ============================================
+``naive``   ``R(x_k)``                                                 ``R(x_N)`` (the reward as terminal cost)
+``expert``  ``e_k^T Q e_k + u_k^T R u_k`` (``e = model.tracking_error``)  ``e_N^T Q_N e_N``
+``tdmpc``   ``R(x_k)``                                                 ``R(x_N) - w_T gamma^N V(x_N)`` (paper eq. 3)
+``dmpc``    ``-gamma^k dt dV/dt (x_k, u_k) + w_r R(x_k)``                ``w_r R(x_N) - w_T gamma^N V(x_N)`` (eq. 5)
+==========  =========================================================  ============================================
 
-plus ``input_weight * |u_k|^2`` on every stage. ``V(x, ref) = V_theta(model.value_input(x, ref))``; ``dV/dt`` is its
+plus ``input_weight * |u_k|^2`` on every stage (``w_T`` = ``terminal_value_weight``, ``w_r`` = ``reward_weight``).
+``V(x, ref) = V_theta(model.value_input(x, ref))``; ``dV/dt`` is its
 Lie derivative along the nominal dynamics **and** the reference's motion,
 ``dV/dt = dV/dx . f(x, u) + dV/dref . (ref_{k+1} - ref_k) / dt``, since the value depends on the state through its
 error w.r.t. a moving reference.
@@ -38,7 +42,7 @@ import numpy as np
 
 from .interface import PredictionModel
 from .settings import VALUE_MODES, MpcSettings
-from .value import ValueSpec, casadi_value_expr
+from .value import ValueSpec, casadi_value_expr, casadi_value_oracle
 
 REWARD_MODES: tuple[str, ...] = ("naive", "tdmpc")
 """Modes whose cost always contains the reward (dmpc too when ``reward_weight > 0``)."""
@@ -70,8 +74,9 @@ class _Terms:
 
     residuals: list[ca.SX]
     """Vectors ``rho`` contributing ``|rho|^2``."""
-    scalars: list[tuple[ca.SX, str]]
-    """Scalar terms ``(c, curvature)``, curvature ``"gauss_newton"`` (``c >= 0``: the sqrt form) or ``"outer_product"``."""
+    scalars: list[tuple[ca.SX, ca.SX | None, str]]
+    """Scalar terms ``(c, grad or None, curvature)``; curvature ``"gauss_newton"`` (for ``c >= 0``: the sqrt form) or
+    ``"outer_product"``; ``grad`` None means ``ca.gradient(c, z)``."""
 
 
 def _reward_terms(model: PredictionModel, x: ca.SX, u: ca.SX, ref: ca.SX, weight: ca.SX, terms: _Terms) -> None:
@@ -79,14 +84,22 @@ def _reward_terms(model: PredictionModel, x: ca.SX, u: ca.SX, ref: ca.SX, weight
     if rho is not None:
         terms.residuals.append(ca.sqrt(weight) * rho)
     else:
-        terms.scalars.append((-weight * model.reward(x, u, ref), "gauss_newton"))
+        terms.scalars.append((-weight * model.reward(x, u, ref), None, "gauss_newton"))
 
 
 class CostBuilder:
-    """Builds the stage and terminal cost functions of one mode for one model.
+    """Builds the cost pieces of one mode for one model, split where the value network enters.
 
-    All functions are SX; they take the stage's discount weight ``disc = gamma^k`` as an input so that one function
-    serves every stage (and maps over them).
+    The value network is evaluated once per control step for all the stages that need it, as matrix products
+    (:func:`~sb3_dvmpc.mpc.value.casadi_value_oracle`); everything else is small scalar (SX) code. So the pieces are:
+
+    * :meth:`stage_function` / :meth:`terminal_function`: the terms without the value (reward, expert, regulariser);
+    * :meth:`value_points_function`: where each stage queries the value (its input ``s`` and rate ``q = ds/dt``);
+    * :meth:`value_stage_function` / :meth:`value_terminal_function`: the value terms and their derivatives from the
+      oracle's ``V``, ``G = dV/ds`` and ``HQ = d^2V/ds^2 q`` by the chain rule.
+
+    Every piece returns ``(c, g, H)``: the cost, its gradient w.r.t. the stage's ``z = [x; u]`` (``x`` at the
+    terminal stage) and its PSD Gauss-Newton Hessian. Discounts enter as inputs, so one function serves every stage.
 
     :param model: the prediction model
     :param settings: the MPC settings (mode, gamma, weights, curvature option)
@@ -98,6 +111,7 @@ class CostBuilder:
         self.model = model
         self.settings = settings
         self.value_spec = value_spec
+        self.uses_value = settings.mode in VALUE_MODES
         self.n_theta = value_spec.n_params if value_spec is not None else 0
         self.x = ca.SX.sym("x", model.nx)
         self.u = ca.SX.sym("u", model.nu)
@@ -105,24 +119,44 @@ class CostBuilder:
         self.ref_next = ca.SX.sym("ref_next", model.nr)
         self.theta = ca.SX.sym("theta", self.n_theta)
         self.disc = ca.SX.sym("disc")
+        n_in = model.n_value
+        self.v_sym = ca.SX.sym("V")
+        self.g_sym = ca.SX.sym("G", n_in)
+        self.hq_sym = ca.SX.sym("HQ", n_in)
 
     # ---- the value ------------------------------------------------------------------------------------------------
 
-    def value(self, x: ca.SX, ref: ca.SX) -> ca.SX:
-        """``V_theta(value_input(x, ref))``."""
+    def value(self, x: ca.SX, ref: ca.SX, theta: ca.SX | None = None) -> ca.SX:
+        """``V_theta(value_input(x, ref))`` as one expression (tests, plots and the ipopt baseline)."""
         assert self.value_spec is not None
-        return casadi_value_expr(self.value_spec, self.model.value_input(x, ref), self.theta)
+        return casadi_value_expr(self.value_spec, self.model.value_input(x, ref), self.theta if theta is None else theta)
+
+    def value_input_rate(self, x: ca.SX, u: ca.SX, ref: ca.SX, ref_next: ca.SX) -> ca.SX:
+        """``q = ds/dt`` of the value input along the nominal model and the reference's motion."""
+        f = self.model.dynamics()(x, u)
+        s = self.model.value_input(x, ref)
+        return ca.jtimes(s, ca.vertcat(x, ref), ca.vertcat(f, (ref_next - ref) / self.model.dt))
 
     def value_rate(self, x: ca.SX, u: ca.SX, ref: ca.SX, ref_next: ca.SX) -> ca.SX:
-        """Lie derivative ``dV/dt`` along the nominal model and the reference's motion (a forward directional derivative)."""
+        """Lie derivative ``dV/dt = dV/dx . f(x, u) + dV/dref . (ref_next - ref) / dt`` as one expression."""
         f = self.model.dynamics()(x, u)
-        ref_rate = (ref_next - ref) / self.model.dt
-        return ca.jtimes(self.value(x, ref), ca.vertcat(x, ref), ca.vertcat(f, ref_rate))
+        return ca.jtimes(self.value(x, ref), ca.vertcat(x, ref), ca.vertcat(f, (ref_next - ref) / self.model.dt))
 
     def value_rate_function(self) -> ca.Function:
         """``Function([x, u, ref, ref_next, theta], [dV/dt])`` (for tests and plots)."""
         expr = self.value_rate(self.x, self.u, self.ref, self.ref_next)
         return ca.Function("dVdt", [self.x, self.u, self.ref, self.ref_next, self.theta], [expr])
+
+    def value_points_function(self) -> ca.Function:
+        """``Function([x, u, ref, ref_next], [s, q])``: a stage's value input and its rate (for the oracle)."""
+        s = self.model.value_input(self.x, self.ref)
+        q = self.value_input_rate(self.x, self.u, self.ref, self.ref_next)
+        return ca.Function("value_points", [self.x, self.u, self.ref, self.ref_next], [s, q])
+
+    def value_oracle(self, s: ca.MX, theta: ca.MX, q: ca.MX | None) -> tuple[ca.MX, ca.MX, ca.MX | None]:
+        """``V``, ``G``, ``HQ`` of input columns ``s (n_value, M)`` (see :func:`casadi_value_oracle`)."""
+        assert self.value_spec is not None
+        return casadi_value_oracle(self.value_spec, s, theta, q)
 
     # ---- the terms ------------------------------------------------------------------------------------------------
 
@@ -136,10 +170,8 @@ class CostBuilder:
             terms.residuals += [ca.sqrt(ca.DM(q)) * e, ca.sqrt(ca.DM(r)) * u]
         elif s.mode in REWARD_MODES:
             _reward_terms(m, x, u, ref, disc, terms)
-        elif s.mode == "dmpc":
-            terms.scalars.append((-disc * m.dt * self.value_rate(x, u, ref, ref_next), "outer_product"))
-            if s.reward_weight > 0:
-                _reward_terms(m, x, u, ref, s.reward_weight * disc, terms)
+        elif s.mode == "dmpc" and s.reward_weight > 0:
+            _reward_terms(m, x, u, ref, s.reward_weight * disc, terms)
         if s.input_weight > 0:
             terms.residuals.append(np.sqrt(s.input_weight) * u)
         return terms
@@ -148,15 +180,16 @@ class CostBuilder:
         s, m = self.settings, self.model
         x, ref, ref_prev, disc = self.x, self.ref, self.ref_next, self.disc
         terms = _Terms([], [])
+        u0 = ca.DM.zeros(m.nu)
         if s.mode == "expert":
             _, _, qn = (np.asarray(w, dtype=float) for w in m.expert_weights())
             # The terminal stage has no next reference: its rate is the last interval's, (ref_N - ref_{N-1}) / dt.
             e = m.tracking_error(x, ref, (ref - ref_prev) / m.dt)
             terms.residuals.append(ca.sqrt(ca.DM(qn)) * e)
-        elif s.mode == "naive":
-            _reward_terms(m, x, ca.DM.zeros(m.nu), ref, disc, terms)
-        else:
-            terms.scalars.append((-s.terminal_value_weight * disc * self.value(x, ref), s.value_curvature))
+        elif s.mode in REWARD_MODES:
+            _reward_terms(m, x, u0, ref, disc, terms)
+        elif s.mode == "dmpc" and s.reward_weight > 0:
+            _reward_terms(m, x, u0, ref, s.reward_weight * disc, terms)
         return terms
 
     def _assemble(self, terms: _Terms, z: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
@@ -167,8 +200,8 @@ class CostBuilder:
             cost += ca.sumsqr(rho)
             grad += 2 * ca.mtimes(jac.T, rho)
             hess += 2 * ca.mtimes(jac.T, jac)
-        for c, curvature in terms.scalars:
-            g = ca.gradient(c, z)
+        for c, g, curvature in terms.scalars:
+            g = ca.gradient(c, z) if g is None else g
             cost += c
             grad += g
             if curvature == "gauss_newton":
@@ -176,30 +209,97 @@ class CostBuilder:
                 hess += ca.mtimes(g, g.T) / (2 * ca.fmax(c, self.settings.value_curvature_floor))
             else:
                 hess += ca.mtimes(g, g.T)
-        return cost, grad, hess
+        return cost, grad, ca.densify(hess)
 
     def stage_function(self) -> ca.Function:
-        """``Function([x, u, ref, ref_next, theta, disc], [c, g (nx+nu), H (nx+nu, nx+nu)])`` of one stage.
-
-        ``g`` is the gradient of ``c`` w.r.t. ``z = [x; u]`` and ``H`` its Gauss-Newton Hessian (PSD).
-        """
+        """``Function([x, u, ref, ref_next, disc], [c, g (nx+nu), H (nx+nu, nx+nu)])``: a stage's terms without the
+        value; ``disc`` is the stage's reward discount (``gamma^(k-1)``, 0 at stage 0)."""
         z = ca.vertcat(self.x, self.u)
         cost, grad, hess = self._assemble(self._stage_terms(), z)
         return ca.Function(
             "stage_cost",
-            [self.x, self.u, self.ref, self.ref_next, self.theta, self.disc],
-            [cost, grad, ca.densify(hess)],
-            ["x", "u", "ref", "ref_next", "theta", "disc"],
+            [self.x, self.u, self.ref, self.ref_next, self.disc],
+            [cost, grad, hess],
+            ["x", "u", "ref", "ref_next", "disc"],
             ["c", "g", "H"],
         )
 
     def terminal_function(self) -> ca.Function:
-        """``Function([x, ref, ref_prev, theta, disc], [c, g (nx), H (nx, nx)])`` of the terminal stage."""
+        """``Function([x, ref, ref_prev, disc], [c, g (nx), H (nx, nx)])``: the terminal terms without the value;
+        ``disc`` is the reward discount ``gamma^(N-1)``."""
         cost, grad, hess = self._assemble(self._terminal_terms(), self.x)
         return ca.Function(
             "terminal_cost",
-            [self.x, self.ref, self.ref_next, self.theta, self.disc],
-            [cost, grad, ca.densify(hess)],
-            ["x", "ref", "ref_prev", "theta", "disc"],
+            [self.x, self.ref, self.ref_next, self.disc],
+            [cost, grad, hess],
+            ["x", "ref", "ref_prev", "disc"],
             ["c", "g", "H"],
         )
+
+    def value_stage_function(self) -> ca.Function:
+        """dmpc: ``Function([x, u, ref, ref_next, disc, G, HQ], [c, g, H])`` of ``c = -disc dt G . q(z)`` with
+        ``disc = gamma^k``, ``G = dV/ds`` and ``HQ = d^2V/ds^2 q`` at the stage's value input (from the oracle).
+
+        ``dc/dz = -disc dt (J_s^T HQ + J_q^T G)`` by the chain rule (``J_s = ds/dz``, ``J_q = dq/dz``); the curvature
+        is the outer product of that gradient.
+        """
+        m = self.model
+        x, u, ref, ref_next, disc, g_v, hq = self.x, self.u, self.ref, self.ref_next, self.disc, self.g_sym, self.hq_sym
+        z = ca.vertcat(x, u)
+        s = m.value_input(x, ref)
+        q = self.value_input_rate(x, u, ref, ref_next)
+        scale = -disc * m.dt
+        c = scale * ca.dot(g_v, q)
+        g = scale * (ca.mtimes(ca.jacobian(s, z).T, hq) + ca.gradient(ca.dot(g_v, q), z))
+        cost, grad, hess = self._assemble(_Terms([], [(c, g, "outer_product")]), z)
+        return ca.Function(
+            "value_stage_cost",
+            [x, u, ref, ref_next, disc, g_v, hq],
+            [cost, grad, hess],
+            ["x", "u", "ref", "ref_next", "disc", "G", "HQ"],
+            ["c", "g", "H"],
+        )
+
+    def value_terminal_function(self) -> ca.Function:
+        """``Function([x, ref, disc, V, G], [c, g, H])`` of ``c = -w_T disc V`` with ``disc = gamma^N``; the curvature
+        follows ``settings.value_curvature``."""
+        m = self.model
+        x, ref, disc, v, g_v = self.x, self.ref, self.disc, self.v_sym, self.g_sym
+        w = self.settings.terminal_value_weight
+        c = -w * disc * v
+        g = -w * disc * ca.mtimes(ca.jacobian(m.value_input(x, ref), x).T, g_v)
+        cost, grad, hess = self._assemble(_Terms([], [(c, g, self.settings.value_curvature)]), x)
+        return ca.Function(
+            "value_terminal_cost", [x, ref, disc, v, g_v], [cost, grad, hess], ["x", "ref", "disc", "V", "G"], ["c", "g", "H"]
+        )
+
+    # ---- the whole objective, for checks and the NLP baseline ----------------------------------------------------
+
+    def objective(self, xs: ca.MX | ca.SX, us: ca.MX | ca.SX, ref: ca.MX | ca.SX, theta: ca.MX | ca.SX) -> ca.MX | ca.SX:
+        """The exact objective of a plan: states ``(nx, N+1)``, inputs ``(nu, N)``, references ``(nr, N+1)``.
+
+        The same cost the SQP minimises (its Gauss-Newton QP approximates this), written as one expression.
+        """
+        s, m = self.settings, self.model
+        n = us.shape[1]
+        gamma = s.gamma
+        stage = self.stage_function()
+        term = self.terminal_function()
+        total = 0
+        for k in range(n):
+            rdisc = gamma ** (k - 1) if k > 0 else 0.0
+            total += stage(xs[:, k], us[:, k], ref[:, k], ref[:, k + 1], rdisc)[0]
+        total += term(xs[:, n], ref[:, n], ref[:, n - 1], gamma ** (n - 1))[0]
+        if self.uses_value:
+            assert self.value_spec is not None
+            if s.mode == "dmpc":
+                rate = ca.Function(
+                    "rate",
+                    [self.x, self.u, self.ref, self.ref_next, self.theta],
+                    [self.value_rate(self.x, self.u, self.ref, self.ref_next)],
+                )
+                for k in range(n):
+                    total += -(gamma**k) * m.dt * rate(xs[:, k], us[:, k], ref[:, k], ref[:, k + 1], theta)
+            s_n = m.value_input(xs[:, n], ref[:, n])
+            total += -s.terminal_value_weight * gamma**n * casadi_value_expr(self.value_spec, s_n, theta)
+        return total

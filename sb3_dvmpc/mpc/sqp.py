@@ -62,7 +62,9 @@ class MpcResult:
 
 _QP_DEFAULTS: dict[str, dict[str, Any]] = {
     # Finite "infinity": HPIPM misbehaves with CasADi's 1e8 default (max-iteration failures).
-    "hpipm": {"inf": 1e4, "hpipm": {"iter_max": 100, "mode": "balance", "warm_start": 0}},
+    # speed_abs: absolute exit tolerances, the fastest mode (see benchmarks/mpc_speed.py); our own violation check
+    # still rejects an inaccurate step.
+    "hpipm": {"inf": 1e4, "hpipm": {"mode": "speed_abs", "iter_max": 100}},
     # Without enableEqualities qpOASES is 7-10x slower on the gap equalities.
     "qpoases": {"enableEqualities": True, "printLevel": "none", "sparse": True, "schur": False},
     "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10000, "polish": True}},
@@ -305,52 +307,85 @@ class MpcSolver:
         """
         m = self._model
         settings = self._settings if mode is None else replace(self._settings, mode=mode)
-        n, nx, nu, nr = settings.horizon, m.nx, m.nu, m.nr
+        n, nx, nu, nr, nv = settings.horizon, m.nx, m.nu, m.nr, m.n_value
         nz = nx + nu
+        nw = n * nz + nx
         costs = CostBuilder(m, settings, self._value_spec)
-        n_theta = costs.n_theta
+        gamma = settings.gamma
+        dmpc = settings.mode == "dmpc"
+        n_cols = (n + 1 if dmpc else 1) if costs.uses_value else 0
 
-        w = ca.MX.sym("w", n * nz + nx)
-        x0 = ca.MX.sym("x0", nx)
-        ref = ca.MX.sym("ref", nr, n + 1)
-        theta = ca.MX.sym("theta", n_theta)
-
-        zz = ca.reshape(w[: n * nz], nz, n)  # (nz, N)
-        xs, us, x_n = zz[:nx, :], zz[nx:, :], w[n * nz :]
+        # Scalar (SX) code: the linearisation of everything but the value network, and the QP's assembly.
+        w_s = ca.SX.sym("w", nw)
+        x0_s = ca.SX.sym("x0", nx)
+        ref_s = ca.SX.sym("ref", nr, n + 1)
+        v_s, g_s, hq_s = ca.SX.sym("V", 1, n_cols), ca.SX.sym("G", nv, n_cols), ca.SX.sym("HQ", nv, n_cols)
+        xs = [w_s[k * nz : k * nz + nx] for k in range(n)] + [w_s[n * nz :]]
+        us = [w_s[k * nz + nx : (k + 1) * nz] for k in range(n)]
+        refs = [ref_s[:, k] for k in range(n + 1)]
 
         f_d = self._discrete_dynamics()
-        xs_sym, us_sym = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
-        x_next = f_d(xs_sym, us_sym)
-        # Dense blocks: CasADi's HPIPM interface reads stale workspace for structural zeros of A and H (it assumes
-        # a zeroed workspace, which holds for a fresh call but not for a reused buffer).
-        jac_x, jac_u = ca.densify(ca.jacobian(x_next, xs_sym)), ca.densify(ca.jacobian(x_next, us_sym))
-        f_lin = ca.Function("F_lin", [xs_sym, us_sym], [x_next, jac_x, jac_u])
-        x_nexts, a_mats, b_mats = f_lin.map(n, "serial")(xs, us)  # (nx, N), (nx, nx N), (nx, nu N)
-
-        disc = ca.DM(settings.gamma ** np.arange(n + 1)).T  # (1, N+1)
-        stage = costs.stage_function()
-        # theta is shared by all stages (reduce_in): it is not copied N times.
-        stage_map = stage.map("stage_map", "serial", n, [4], [])
-        c_st, g_st, h_st = stage_map(xs, us, ref[:, :n], ref[:, 1:], theta, disc[:, :n])
-        c_n, g_n, h_n = costs.terminal_function()(x_n, ref[:, n], ref[:, n - 1], theta, disc[:, n])
-
-        hess = ca.diagcat(*ca.horzsplit(h_st, nz), h_n) + settings.mu * ca.MX.eye(n * nz + nx)
-        grad = ca.vertcat(ca.vec(g_st), g_n)
+        stage, term = costs.stage_function(), costs.terminal_function()
+        cost = 0
+        h_blocks, g_blocks, gap_rows, gaps = [], [], [], []
+        for k in range(n + 1):
+            rdisc = gamma ** (k - 1) if k > 0 else 0.0  # the reward of step k-1 sits on x_k
+            if k < n:
+                c, g, h = stage(xs[k], us[k], refs[k], refs[k + 1], rdisc)
+                if dmpc:
+                    cv, gv, hv = costs.value_stage_function()(
+                        xs[k], us[k], refs[k], refs[k + 1], gamma**k, g_s[:, k], hq_s[:, k]
+                    )
+                    c, g, h = c + cv, g + gv, h + hv
+                x_next = f_d(xs[k], us[k])
+                jac = ca.densify(ca.jacobian(x_next, ca.vertcat(xs[k], us[k])))
+                gap_rows.append(jac)
+                gaps.append(x_next - xs[k + 1])
+            else:
+                c, g, h = term(xs[n], refs[n], refs[n - 1], rdisc)
+                if costs.uses_value:
+                    cv, gv, hv = costs.value_terminal_function()(xs[n], refs[n], gamma**n, v_s[:, -1], g_s[:, -1])
+                    c, g, h = c + cv, g + gv, h + hv
+            cost += c
+            g_blocks.append(g)
+            h_blocks.append(h)
+        hess = ca.diagcat(*h_blocks) + settings.mu * ca.SX.eye(nw)
+        grad = ca.vertcat(*g_blocks)
         # Gap rows A_k dx_k + B_k du_k - dx_{k+1} = -(F(x_k, u_k) - x_{k+1}), in HPIPM's block layout.
-        neg_eye = ca.horzcat(-ca.MX.eye(nx), ca.MX(nx, nu))
         rows = []
         for k in range(n):
-            blocks = [ca.MX(nx, nz) for _ in range(n)] + [ca.MX(nx, nx)]
-            blocks[k] = ca.horzcat(a_mats[:, k * nx : (k + 1) * nx], b_mats[:, k * nu : (k + 1) * nu])
-            blocks[k + 1] = neg_eye if k + 1 < n else -ca.MX.eye(nx)
+            blocks = [ca.SX(nx, nz) for _ in range(n)] + [ca.SX(nx, nx)]
+            blocks[k] = gap_rows[k]
+            blocks[k + 1] = ca.horzcat(-ca.SX.eye(nx), ca.SX(nx, nu)) if k + 1 < n else -ca.SX.eye(nx)
             rows.append(ca.horzcat(*blocks))
         a_qp = ca.vertcat(*rows)
-        gaps = ca.vec(x_nexts - ca.horzcat(xs[:, 1:], x_n))
-
+        gap = ca.vertcat(*gaps)
         lb, ub = self._variable_bounds()
-        lbx = ca.vertcat(x0 - w[:nx], ca.DM(lb[nx:]) - w[nx:])
-        ubx = ca.vertcat(x0 - w[:nx], ca.DM(ub[nx:]) - w[nx:])
-        cost = ca.sum2(c_st) + c_n
+        lbx = ca.vertcat(x0_s - w_s[:nx], ca.DM(lb[nx:]) - w_s[nx:])
+        ubx = ca.vertcat(x0_s - w_s[:nx], ca.DM(ub[nx:]) - w_s[nx:])
+        post = ca.Function("sqp_qp_data", [w_s, x0_s, ref_s, v_s, g_s, hq_s], [hess, grad, a_qp, gap, lbx, ubx, cost])
+
+        # Matrix (MX) code: the value network over all its query points at once, then the QP solver.
+        w = ca.MX.sym("w", nw)
+        x0 = ca.MX.sym("x0", nx)
+        ref = ca.MX.sym("ref", nr, n + 1)
+        theta = ca.MX.sym("theta", costs.n_theta)
+        v_m, g_m, hq_m = ca.MX(1, 0), ca.MX(nv, 0), ca.MX(nv, 0)
+        if costs.uses_value:
+            points = costs.value_points_function()
+            if dmpc:
+                cols = [points(xs[k], us[k], refs[k], refs[k + 1]) for k in range(n)]
+                s_cols = ca.horzcat(*[c[0] for c in cols], m.value_input(xs[n], refs[n]))
+                q_cols = ca.horzcat(*[c[1] for c in cols], ca.SX.zeros(nv, 1))
+            else:
+                s_cols, q_cols = m.value_input(xs[n], refs[n]), ca.SX.zeros(nv, 0)
+            pre = ca.Function("value_points", [w_s, ref_s], [s_cols, q_cols])
+            s_m, q_m = pre(w, ref)
+            v_m, g_m, hq_m = costs.value_oracle(s_m, theta, q_m if dmpc else None)
+            if hq_m is None:
+                hq_m = ca.MX.zeros(nv, n_cols)
+        hess, grad, a_qp, gaps, lbx, ubx, cost = post(w, x0, ref, v_m, g_m, hq_m)
+
         qp = ca.conic("qp", settings.qp_solver, {"h": hess.sparsity(), "a": a_qp.sparsity()}, self._qp_options())
         sol = qp(h=hess, g=grad, a=a_qp, lba=-gaps, uba=-gaps, lbx=lbx, ubx=ubx)
         dw = sol["x"]
@@ -376,23 +411,26 @@ class MpcSolver:
             self._steps[mode] = fn
         return fn
 
-    def _rollout(self) -> _Buffered:
-        fn = self._aux.get("rollout")
+    def _aux_function(self, name: str) -> _Buffered:
+        fn = self._aux.get(name)
         if fn is None:
             m, n = self._model, self.horizon
             f_d = self._discrete_dynamics()
             x0 = ca.MX.sym("x0", m.nx)
-            us = ca.MX.sym("u", m.nu, n)
-            xs = f_d.mapaccum(n)(x0, us)
-            fn = _Buffered(ca.Function("rollout", [x0, us], [ca.horzcat(x0, xs)]))
-            self._aux["rollout"] = fn
+            if name == "rollout":
+                us = ca.MX.sym("u", m.nu, n)
+                fn = _Buffered(ca.Function("rollout", [x0, us], [ca.horzcat(x0, f_d.mapaccum(n)(x0, us))]))
+            else:
+                u = ca.MX.sym("u", m.nu)
+                fn = _Buffered(ca.Function("one_step", [x0, u], [f_d(x0, u)]))
+            self._aux[name] = fn
         return fn
 
     # ---- stepping -------------------------------------------------------------------------------------------------
 
     def _cold_plan(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m, n = self._model, self.horizon
-        roll = self._rollout()
+        roll = self._aux_function("rollout")
         roll.args[0][:] = x0
         roll.args[1][:] = 0.0
         roll()
@@ -400,13 +438,12 @@ class MpcSolver:
 
     def _shifted_plan(self, warm: _WarmStart, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n = self.horizon
-        roll = self._rollout()
+        one = self._aux_function("one_step")
         # The appended last stage: the old terminal state driven one step by the last planned input.
-        roll.args[0][:] = warm.x[n]
-        roll.args[1][:] = np.tile(warm.u[n - 1], n)
-        roll()
-        x_tail = roll.outs[0][self._model.nx : 2 * self._model.nx]
-        xs = np.vstack([warm.x[1:], x_tail])
+        one.args[0][:] = warm.x[n]
+        one.args[1][:] = warm.u[n - 1]
+        one()
+        xs = np.vstack([warm.x[1:], one.outs[0]])
         xs = np.asarray(self._model.shift_state(xs, warm.obs, obs), dtype=float)
         us = np.vstack([warm.u[1:], warm.u[n - 1 :]])
         return xs, us

@@ -166,3 +166,82 @@ def casadi_value(spec: ValueSpec, sym: type = ca.SX) -> ca.Function:
     s = sym.sym("s", spec.n_in)
     theta = sym.sym("theta", spec.n_params)
     return ca.Function("V", [s, theta], [casadi_value_expr(spec, s, theta)], ["s", "theta"], ["V"])
+
+
+def _act_derivs(spec: ValueSpec, a: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
+    # Activation, its first and its second derivative, elementwise.
+    if spec.activation == "tanh":
+        h = ca.tanh(a)
+        d1 = 1 - h * h
+        return h, d1, -2 * h * d1
+    sig = 1 / (1 + ca.exp(-a))
+    return _softplus(a), sig, sig * (1 - sig)
+
+
+def _out_derivs(spec: ValueSpec, z: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
+    c = spec.output_scale
+    if spec.output == "nonpositive":
+        sig = 1 / (1 + ca.exp(-z))
+        return -c * _softplus(z), -c * sig, -c * sig * (1 - sig)
+    return c * z, c * ca.DM.ones(z.shape), ca.DM.zeros(z.shape)
+
+
+def casadi_value_oracle(
+    spec: ValueSpec, s: ca.MX, theta: ca.MX, direction: ca.MX | None = None
+) -> tuple[ca.MX, ca.MX, ca.MX | None]:
+    """Value, gradient and (optionally) Hessian-vector product of ``M`` input columns, as matrix products.
+
+    The MPC needs, per stage, ``V``, ``dV/ds`` and (for the DMPC stage term's gradient) ``d^2V/ds^2 q``. Written out
+    by hand (forward pass, backward pass, and their tangents along ``q``), all ``M`` columns share one matrix product
+    per layer and pass, which is several times cheaper than CasADi's generic AD on the same graph.
+
+    :param spec: the architecture
+    :param s: inputs ``(n_in, M)``
+    :param theta: weights ``(n_params,)``
+    :param direction: directions ``q (n_in, M)`` for the Hessian-vector products, or None
+    :return: ``V (1, M)``, ``G = dV/ds (n_in, M)``, ``HQ = d^2V/ds^2 q (n_in, M)`` or None
+    """
+    inv_scale = ca.DM(1.0 / spec.scale)
+    m = s.shape[1]
+    weights, biases = [], []
+    offset = 0
+    for n_in, n_out in spec.layer_sizes:
+        weights.append(ca.reshape(theta[offset : offset + n_in * n_out], n_in, n_out).T)
+        offset += n_in * n_out
+        biases.append(theta[offset : offset + n_out])
+        offset += n_out
+    hvp = direction is not None
+    h = s * ca.repmat(inv_scale, 1, m)
+    h_dot = direction * ca.repmat(inv_scale, 1, m) if hvp else None
+    d1s, d2s, a_dots = [], [], []
+    for w, b in zip(weights[:-1], biases[:-1], strict=True):
+        if hvp:
+            # One product for the primal and the tangent columns.
+            both = ca.mtimes(w, ca.horzcat(h, h_dot))
+            a, a_dot = both[:, :m] + ca.repmat(b, 1, m), both[:, m:]
+        else:
+            a, a_dot = ca.mtimes(w, h) + ca.repmat(b, 1, m), None
+        h, d1, d2 = _act_derivs(spec, a)
+        d1s.append(d1)
+        d2s.append(d2)
+        if hvp:
+            a_dots.append(a_dot)
+            h_dot = d1 * a_dot
+    w_out, b_out = weights[-1], biases[-1]
+    z = ca.mtimes(w_out, h) + ca.repmat(b_out, 1, m)
+    v, dv, d2v = _out_derivs(spec, z)
+    # Backward: grad wrt the layer output, then through the activations; tangents alongside.
+    g = ca.mtimes(w_out.T, dv)  # (width, M)
+    g_dot = ca.mtimes(w_out.T, d2v * ca.mtimes(w_out, h_dot)) if hvp else None
+    for i in range(len(weights) - 2, -1, -1):
+        delta = g * d1s[i]
+        delta_dot = g_dot * d1s[i] + g * d2s[i] * a_dots[i] if hvp else None
+        w = weights[i]
+        if hvp:
+            both = ca.mtimes(w.T, ca.horzcat(delta, delta_dot))
+            g, g_dot = both[:, :m], both[:, m:]
+        else:
+            g = ca.mtimes(w.T, delta)
+    grad = g * ca.repmat(inv_scale, 1, m)
+    hq = g_dot * ca.repmat(inv_scale, 1, m) if hvp else None
+    return v, grad, hq

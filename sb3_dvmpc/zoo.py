@@ -8,8 +8,8 @@ This module is a thin bridge, not a second trainer. It
   is passed on as ``Id``: RL Zoo checks ids against gymnasium's registry and names its folders after them);
 * defaults ``--conf-file`` to the packaged ``zoo_configs/<algo>.yml`` when that file has an entry for the env (or a
   ``default:`` one); otherwise RL Zoo's own hyperparameter files apply;
-* makes ``-optimize`` store its study in a local Optuna journal file (``<log folder>/<algo>/<env>_optuna.log``) under
-  the study name ``<algo>_<env>`` unless ``--storage``/``--study-name`` say otherwise. An RDB URL (SQLite, PostgreSQL)
+* makes ``-optimize`` (and ``--trial-id``) use a local Optuna journal file (``<log folder>/<algo>/<env>_optuna.log``)
+  and the study name ``<algo>_<env>`` unless ``--storage``/``--study-name`` say otherwise. An RDB URL (SQLite, PostgreSQL)
   lets several processes or machines work on one study;
 * then hands over to RL Zoo's ``train``, ``enjoy``, ``record_video`` (run as a module: it has no function entry) and
   plot scripts, with every other argument passed through unchanged.
@@ -142,10 +142,7 @@ def register() -> None:
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
     from rl_zoo3.utils import ALGOS
 
-    try:  # TEMPORARY until dvmpc.py lands
-        from sb3_dvmpc.dvmpc import DVMPC
-    except ImportError:
-        return
+    from sb3_dvmpc.dvmpc import DVMPC
 
     ALGOS["dvmpc"] = DVMPC
     HYPERPARAMS_SAMPLER["dvmpc"] = sample_dvmpc_params
@@ -224,7 +221,8 @@ def _prepare_train(argv: list[str]) -> list[str]:
         _base_policy_kwargs.clear()
         _base_policy_kwargs.update(_entry_policy_kwargs(argv, env_id))
 
-    if _has_option(argv, ("-optimize", "--optimize-hyperparameters")):
+    # Tuning, and training with a stored trial's parameters (--trial-id), use the same default study.
+    if _has_option(argv, ("-optimize", "--optimize-hyperparameters", "--trial-id")):
         env_name = EnvironmentName(env_id)
         if not _has_option(argv, ("--storage",)):
             log_folder = _last_value(argv, ("-f", "--log-folder"), "logs")

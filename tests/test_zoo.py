@@ -1,0 +1,356 @@
+"""RL Zoo integration: ``dvmpc-zoo`` drives rl_zoo3's own train / enjoy / record_video / Optuna tuning.
+
+The subprocess tests run the real CLI with tiny budgets (``-n 200``) in ``tmp_path`` and check the files RL Zoo
+writes: the model zip (loaded back), ``config.yml``/``args.yml`` (the packaged hyperparameters really were used), the
+TensorBoard events (read back), the video, the Optuna study. Episodes are shortened to 5 s (50 steps) with
+``--env-kwargs`` so that a 200-step run has whole episodes to log and replay.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import inspect
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import optuna
+import pytest
+import yaml
+from huggingface_sb3 import EnvironmentName
+
+import sb3_dvmpc.zoo as zoo
+
+ENV = "UGV/PathTracking-v0"
+SPARSE_ENV = "UGV/PathTrackingSparse-v0"
+FOLDER = str(EnvironmentName(ENV))  # RL Zoo's folder name: "UGV-PathTracking-v0"
+SHORT_EPISODES = ["--env-kwargs", "episode_duration:5.0"]
+# One torch thread: the critic nets are tiny and a second thread only adds contention on a shared 2-core machine.
+COMMON = ["--seed", "0", "--num-threads", "1", "--eval-freq", "-1", *SHORT_EPISODES]
+BASELINES = ("sac", "td3", "ppo")
+
+
+def run_zoo(args: list[str], cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    """Run ``python -m sb3_dvmpc.zoo ARGS`` in ``cwd``; fail with its output if it fails."""
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "sb3_dvmpc.zoo", *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env
+    )
+    assert proc.returncode == 0, f"dvmpc-zoo {' '.join(args)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
+    return proc
+
+
+def scalar_tags(tb_root: Path) -> set[str]:
+    """All scalar tags in the TensorBoard event files under ``tb_root``."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    files = list(tb_root.rglob("events.out.tfevents.*"))
+    assert files, f"no TensorBoard event file under {tb_root}"
+    tags: set[str] = set()
+    for f in files:
+        acc = EventAccumulator(str(f))
+        acc.Reload()
+        tags |= set(acc.Tags()["scalars"])
+    return tags
+
+
+def episode_rewards(stdout: str) -> list[float]:
+    return [float(line.split(":")[1]) for line in stdout.splitlines() if line.startswith("Episode Reward:")]
+
+
+def yaml_entry(algo: str, env_id: str) -> dict[str, Any]:
+    path = zoo.config_path(algo)
+    assert path is not None, f"no packaged zoo_configs/{algo}.yml"
+    return yaml.safe_load(path.read_text())[env_id]
+
+
+def entry_policy_kwargs(algo: str, env_id: str) -> dict[str, Any]:
+    """The entry's policy_kwargs as RL Zoo evaluates them (a string, evaluated in its experiment manager's namespace)."""
+    import rl_zoo3.exp_manager
+
+    policy_kwargs = yaml_entry(algo, env_id)["policy_kwargs"]
+    return eval(policy_kwargs, vars(rl_zoo3.exp_manager)) if isinstance(policy_kwargs, str) else policy_kwargs
+
+
+def replay_first_episode(algo_cls: Any, model_path: Path, env_kwargs: dict[str, Any], seed: int = 0) -> float:
+    """The first episode's return of a saved model, replayed deterministically the way RL Zoo's enjoy does it."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    import ugv_envs  # noqa: F401
+
+    env = make_vec_env(ENV, n_envs=1, seed=seed, env_kwargs=env_kwargs)
+    model = algo_cls.load(model_path, device="cpu")
+    obs, total, episode_start = env.reset(), 0.0, np.ones(1, dtype=bool)
+    while True:
+        action, _ = model.predict(obs, episode_start=episode_start, deterministic=True)
+        obs, reward, done, _ = env.step(action)
+        total += float(reward[0])
+        episode_start = done
+        if done[0]:
+            return total
+
+
+def trained(tmp_path_factory: pytest.TempPathFactory, algo: str, extra: list[str]) -> Path:
+    cwd = tmp_path_factory.mktemp(f"zoo_{algo}")
+    budget = ["-n", "200", "-f", "logs", "-tb", "runs", "--log-interval", "1"]
+    run_zoo(["train", "--algo", algo, "--env", ENV, *budget, *COMMON, *extra], cwd)
+    return cwd
+
+
+@pytest.fixture(scope="module")
+def sac_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    # 100 updates instead of the config's 1000-step warm-up, so that the 200 steps train.
+    return trained(tmp_path_factory, "sac", ["-params", "learning_starts:100", "train_freq:1", "gradient_steps:1"])
+
+
+@pytest.fixture(scope="module")
+def dvmpc_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return trained(tmp_path_factory, "dvmpc", ["-params", "learning_starts:100"])
+
+
+# ----------------------------------------------------------------------------------------------------------- train
+@pytest.mark.parametrize("algo", ["sac", "dvmpc"])
+def test_train_writes_rl_zoo_files(algo: str, request: pytest.FixtureRequest) -> None:
+    from rl_zoo3.utils import ALGOS
+
+    zoo.register()
+    cwd: Path = request.getfixturevalue(f"{algo}_run")
+    run_dir = cwd / "logs" / algo / f"{FOLDER}_1"
+    model = ALGOS[algo].load(run_dir / f"{FOLDER}.zip", device="cpu")
+    assert model.num_timesteps == 200
+
+    # The packaged YAML was the default conf file, and its values (bar the -params overrides) were used.
+    args = yaml.load((run_dir / FOLDER / "args.yml").read_text(), Loader=yaml.UnsafeLoader)
+    assert args["env"] == ENV and Path(args["conf_file"]) == zoo.config_path(algo)
+    assert args["env_kwargs"] == {"episode_duration": 5.0}
+    config = dict(yaml.load((run_dir / FOLDER / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
+    overrides = args["hyperparams"]
+    expected = {**yaml_entry(algo, ENV), **overrides}
+    assert config == expected
+    assert model.gamma == pytest.approx(expected["gamma"]) and model.batch_size == expected["batch_size"]
+
+    # Four 50-step episodes: the monitor file has their rows, TensorBoard their logs.
+    monitor = (run_dir / "0.monitor.csv").read_text().splitlines()
+    assert len(monitor) - 2 >= 3
+    tags = scalar_tags(cwd / "runs" / FOLDER)
+    assert {"rollout/ep_rew_mean", "train/critic_loss"} <= tags
+    if algo == "dvmpc":
+        assert {"mpc/solve_ms", "rollout/tracking_rmse"} <= tags
+
+
+# ----------------------------------------------------------------------------------------------------------- enjoy
+def test_enjoy_replays_the_saved_model(dvmpc_run: Path) -> None:
+    from sb3_dvmpc import DVMPC
+
+    # No --no-render: the bridge adds it, since the UGV envs have no "human" window.
+    proc = run_zoo(["enjoy", "--algo", "dvmpc", "--env", ENV, "-f", "logs", "-n", "60", "--deterministic"], dvmpc_run)
+    assert "--no-render" in proc.stdout
+    rewards = episode_rewards(proc.stdout)
+    assert len(rewards) >= 1
+    # enjoy found the trained model and the env kwargs of training (args.yml): the same replay in-process agrees.
+    model_path = dvmpc_run / "logs" / "dvmpc" / f"{FOLDER}_1" / f"{FOLDER}.zip"
+    expected = replay_first_episode(DVMPC, model_path, {"episode_duration": 5.0})
+    assert rewards[0] == pytest.approx(expected, abs=0.006)  # enjoy prints two decimals
+
+
+# ---------------------------------------------------------------------------------------------------- record-video
+def test_record_video_writes_an_mp4(dvmpc_run: Path) -> None:
+    import gymnasium as gym
+    from moviepy import VideoFileClip
+
+    import ugv_envs  # noqa: F401
+
+    n_steps = 10  # the env's matplotlib frames are slow to draw
+    run_zoo(["record-video", "--algo", "dvmpc", "--env", ENV, "-f", "logs", "-n", str(n_steps), "-o", "videos"], dvmpc_run)
+    videos = list((dvmpc_run / "videos").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].name.startswith(f"final-model-dvmpc-{FOLDER}")
+    env = gym.make(ENV, render_mode="rgb_array")
+    env.reset(seed=0)
+    height, width, _ = env.render().shape
+    with VideoFileClip(str(videos[0])) as clip:
+        assert tuple(clip.size) == (width, height)
+        assert clip.fps == env.metadata["render_fps"]
+        # The recorder hands over the reset frame and one per step; moviepy's duration rounding may drop the last.
+        n_frames = sum(1 for _ in clip.iter_frames())
+        assert n_steps <= n_frames <= n_steps + 1
+
+
+# -------------------------------------------------------------------------------------------------------- optimize
+def test_optimize_two_trials_in_the_default_journal(tmp_path: Path) -> None:
+    run_zoo(
+        [
+            "train", "--algo", "dvmpc", "--env", ENV, "-n", "100", "-f", "logs", "-optimize", "--n-trials", "2",
+            "--n-evaluations", "1", "--eval-episodes", "1", "--sampler", "random", "--pruner", "none", "--no-optim-plots",
+            "-params", "learning_starts:50", *COMMON,
+        ],
+        tmp_path,
+    )  # fmt: skip
+    journal = tmp_path / "logs" / "dvmpc" / f"{FOLDER}_optuna.log"
+    assert journal.is_file()
+    storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(journal)))
+    study = optuna.load_study(study_name=f"dvmpc_{FOLDER}", storage=storage)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(complete) == 2
+    sampled = optuna.trial.FixedTrial(complete[0].params)
+    zoo.sample_dvmpc_params(sampled, 2, 1, {})  # the stored parameters are exactly the sampler's
+    assert set(complete[0].params) == set(complete[1].params)
+    for trial in complete:
+        # A dense reward is <= 0 per step; the objective is the evaluation's mean return.
+        assert math.isfinite(trial.value) and trial.value <= 0.0
+    assert list((tmp_path / "logs" / "dvmpc").glob(f"report_{FOLDER}_2-trials-100-random-none_*.csv"))
+
+    # Training from a stored trial (--trial-id) finds the same default study and gets that trial's parameters.
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    argv = zoo._prepare_train(["--algo", "dvmpc", "--env", ENV, "-f", str(tmp_path / "logs"), "--trial-id", "1"])
+    assert argv[-4:] == ["--storage", str(journal), "--study-name", f"dvmpc_{FOLDER}"]
+    manager = ExperimentManager(
+        argparse.Namespace(), "dvmpc", ENV, str(tmp_path / "logs"), storage=str(journal), study_name=f"dvmpc_{FOLDER}",
+        trial_id=1, config=argv[argv.index("--conf-file") + 1],
+    )  # fmt: skip
+    hyperparams, _ = manager.read_hyperparameters()
+    params = study.trials[1].params
+    assert hyperparams["gamma"] == pytest.approx(1.0 - params["one_minus_gamma"])
+    assert hyperparams["n_steps"] == params["n_steps"] and hyperparams["beta"] == params["beta"]
+    entry_policy = entry_policy_kwargs("dvmpc", ENV)
+    tuned = {"horizon": params["horizon"], "sqp_iterations": params["sqp_iterations"]}
+    assert hyperparams["policy_kwargs"] == {**entry_policy, **tuned}
+
+
+def test_two_workers_share_one_sqlite_study(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    args = [
+        "train", "--algo", "sac", "--env", ENV, "-n", "100", "-f", "logs", "-optimize", "--n-trials", "1",
+        "--storage", url, "--study-name", "shared", "--n-evaluations", "1", "--eval-episodes", "1",
+        "--pruner", "none", "--no-optim-plots", "-params", "learning_starts:50", *COMMON,
+    ]  # fmt: skip
+    # Optuna creates the study once (load_if_exists): create it first so the two workers only join it.
+    optuna.create_study(storage=url, study_name="shared", direction="maximize")
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    workers = [
+        subprocess.Popen([sys.executable, "-m", "sb3_dvmpc.zoo", *args], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+        for _ in range(2)
+    ]  # fmt: skip
+    outputs = [w.communicate(timeout=600)[0] for w in workers]
+    assert [w.returncode for w in workers] == [0, 0], "\n".join(o[-3000:] for o in outputs)
+    study = optuna.load_study(study_name="shared", storage=url)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert sorted(t.number for t in complete) == [0, 1]
+    # Each worker ran its own trial and both report the shared study's two finished trials... or at least its own.
+    assert all("Number of finished trials:" in o for o in outputs)
+
+
+# ----------------------------------------------------------------------------------------------------- the configs
+def build_from_config(algo: str, env_id: str, log_folder: Path) -> Any:
+    """Build the model exactly as ``dvmpc-zoo train`` does: RL Zoo's ExperimentManager on the packaged YAML."""
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    import ugv_envs  # noqa: F401
+
+    zoo.register()
+    args = argparse.Namespace(algo=algo, env=env_id)
+    manager = ExperimentManager(
+        args, algo, env_id, str(log_folder), eval_freq=-1, seed=0, verbose=0, device="cpu", config=str(zoo.config_path(algo))
+    )
+    model, _ = manager.setup_experiment()
+    model.env.close()
+    return model
+
+
+@pytest.mark.parametrize("algo", ["dvmpc", *BASELINES])
+def test_every_config_key_is_a_valid_argument(algo: str, tmp_path: Path) -> None:
+    from rl_zoo3.utils import ALGOS
+
+    zoo.register()
+    path = zoo.config_path(algo)
+    assert path is not None and path.parent.name == "zoo_configs"
+    entries = yaml.safe_load(path.read_text())
+    assert {ENV, SPARSE_ENV} <= set(entries)
+    # Keys RL Zoo consumes itself (env set-up, noise, budget); every other key must be a constructor argument.
+    zoo_keys = {"n_timesteps", "n_envs", "normalize", "env_kwargs", "noise_type", "noise_std", "env_wrapper", "callback"}
+    ctor = set(inspect.signature(ALGOS[algo].__init__).parameters)
+    for env_id in (ENV, SPARSE_ENV):
+        entry = entries[env_id]
+        unknown = set(entry) - zoo_keys - ctor
+        assert not unknown, f"{algo}.yml[{env_id}]: not {ALGOS[algo].__name__} arguments: {sorted(unknown)}"
+        # Building the model checks the values too, policy_kwargs and replay_buffer_kwargs included.
+        model = build_from_config(algo, env_id, tmp_path)
+        assert isinstance(model, ALGOS[algo])
+        assert model.gamma == pytest.approx(entry["gamma"])
+
+
+def test_dvmpc_sampler_builds_models_and_keeps_the_entry_policy(tmp_path: Path) -> None:
+    """Sampled points build a DVMPC the way RL Zoo's objective does; tuned MPC knobs merge into the entry's policy."""
+    from rl_zoo3.exp_manager import ExperimentManager
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+    from rl_zoo3.utils import ALGOS
+
+    import ugv_envs  # noqa: F401
+
+    zoo.register()
+    assert HYPERPARAMS_SAMPLER["dvmpc"] is zoo.sample_dvmpc_params
+    assert HYPERPARAMS_CONVERTER["dvmpc"] is zoo.convert_dvmpc_params
+    conf = str(zoo.config_path("dvmpc"))
+    zoo._base_policy_kwargs.clear()
+    zoo._base_policy_kwargs.update(zoo._entry_policy_kwargs(["--conf-file", conf], SPARSE_ENV))
+    entry_policy = entry_policy_kwargs("dvmpc", SPARSE_ENV)
+    assert zoo._base_policy_kwargs == entry_policy
+
+    manager = ExperimentManager(
+        argparse.Namespace(), "dvmpc", SPARSE_ENV, str(tmp_path), eval_freq=-1, optimize_hyperparameters=True,
+        env_kwargs={"episode_duration": 5.0}, seed=0, verbose=0, device="cpu", config=conf,
+    )  # fmt: skip
+    assert manager.setup_experiment() is None  # -optimize: RL Zoo keeps the entry's hyperparameters for the objective
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    for _ in range(2):
+        trial = study.ask()
+        sampled = zoo.sample_dvmpc_params(trial, 2, 1, {})
+        # The converter maps stored trial parameters to the same arguments (RL Zoo's --trial-id path).
+        assert sampled == zoo.convert_dvmpc_params(trial.params)
+        assert sampled["gamma"] == pytest.approx(1.0 - trial.params["one_minus_gamma"])
+        assert sampled["policy_kwargs"] == {**entry_policy, "horizon": trial.params["horizon"],
+                                            "sqp_iterations": trial.params["sqp_iterations"]}  # fmt: skip
+        kwargs = {**manager._hyperparams, **sampled}  # what ExperimentManager.objective builds the model from
+        model = ALGOS["dvmpc"](env=manager.create_envs(1, no_log=True), **kwargs)
+        assert model.gamma == pytest.approx(sampled["gamma"]) and model.batch_size == sampled["batch_size"]
+        assert model.n_steps == sampled["n_steps"] and model.beta == pytest.approx(sampled["beta"])
+        assert model.policy.mode == entry_policy["mode"]
+        model.env.close()
+        study.tell(trial, 0.0)
+
+
+# ------------------------------------------------------------------------------------------------- argument defaults
+def test_train_defaults_conf_file_env_id_and_journal() -> None:
+    argv = zoo._prepare_train(["--algo", "sac", "--env", "ugv_envs:UGV/PathTracking-v0", "-f", "out"])
+    assert argv[:4] == ["--algo", "sac", "--env", ENV]  # "module:Id" -> "Id", which RL Zoo finds in the registry
+    assert argv[-2:] == ["--conf-file", str(zoo.config_path("sac"))]
+
+    argv = zoo._prepare_train(["--algo", "dvmpc", f"--env={SPARSE_ENV}", "-f", "out", "-optimize"])
+    sparse = str(EnvironmentName(SPARSE_ENV))
+    assert argv[-4:] == ["--storage", str(Path("out") / "dvmpc" / f"{sparse}_optuna.log"), "--study-name", f"dvmpc_{sparse}"]
+    assert zoo._base_policy_kwargs == entry_policy_kwargs("dvmpc", SPARSE_ENV)
+    override = ["-params", "policy_kwargs:dict(mode='naive', horizon=10)"]
+    zoo._prepare_train(["--algo", "dvmpc", "--env", SPARSE_ENV, *override])
+    assert zoo._base_policy_kwargs == {"mode": "naive", "horizon": 10}  # -params replaces the entry's, as in RL Zoo
+
+    # What the user gave stays; envs the packaged files do not cover get RL Zoo's own hyperparameters.
+    given = ["--algo", "dvmpc", "--env", ENV, "-optimize", "--storage", "sqlite:///x", "--study-name", "s", "-conf", "m.yml"]
+    assert zoo._prepare_train(given) == given
+    assert "--conf-file" not in zoo._prepare_train(["--algo", "sac", "--env", "Pendulum-v1"])
+
+
+def test_unknown_command_is_refused() -> None:
+    with pytest.raises(SystemExit, match="unknown command 'fly'.*train, enjoy, record-video"):
+        zoo.main(["fly"])
+
+
+@pytest.mark.skipif(importlib.util.find_spec("seaborn") is None, reason="RL Zoo's plots need seaborn (rl_zoo3[plots])")
+def test_plot_writes_a_png(sac_run: Path) -> None:
+    run_zoo(["plot", "--algo", "sac", "--env", ENV, "-f", "logs", "-w", "1", "-o", "curve.png"], sac_run)
+    assert (sac_run / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

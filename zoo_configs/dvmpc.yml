@@ -1,0 +1,65 @@
+# DVMPC (Deep Value MPC, Karnchanachari et al., L4DC 2020) in RL Zoo's format: `dvmpc-zoo train --algo dvmpc --env ID`.
+#
+# Every hyperparameter of the paper's Algorithm 1 is written out, even where it equals DVMPC's default, so that this
+# file is the record of a run (RL Zoo copies the entry to logs/dvmpc/<env>_<k>/<env>/config.yml). The paper gives
+# numbers for few of them: about 3,000 samples and 10,000 critic updates on the real robot, and qpOASES through
+# ACADO's real-time iteration. The others are DVMPC's documented defaults.
+#
+# policy_kwargs is a string that RL Zoo evaluates (as in its own files), so each run gets a fresh dict; the Python
+# comments inside it are part of that string. replay_buffer_kwargs is read as it stands.
+
+# Dense reward -(x_e^2 + y_e^2), TDMPC roll-outs: the paper's main setting (Sections 3, 4.2-4.4; Appendix A).
+UGV/PathTracking-v0:
+  n_timesteps: 3000            # env steps; the paper's real robot converged with about 3,000 samples
+  policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target
+  gamma: 0.98                  # discount of the n-step targets and of the MPC's stages (gamma^N weighs V(x_N))
+  n_steps: 10                  # n of the n-step target R^(n) (paper eq. 4), from SB3's NStepReplayBuffer
+  batch_size: 128              # minibatch M before mirror augmentation (the augmented batch has 2 M samples)
+  train_freq: 1                # Z: train the critic every Z env steps (Algorithm 1, "if mod(t, Z) = 0")
+  gradient_steps: 3            # critic updates per training: the paper's 10,000 updates over ~3,000 samples
+  tau: 0.005                   # Polyak coefficient of the target critic: theta' <- (1 - tau) theta' + tau theta
+  learning_rate: 1.0e-3        # Adam step size of the critic
+  beta: 1.0e-3                 # weight of the Jacobian penalty beta * mean(||dV/ds||^2) (Section 3.1)
+  weight_decay: 1.0e-5         # lambda of the L2 term lambda * ||theta||^2 in the critic's loss
+  learning_starts: 100         # env steps (driven by the MPC, never random) before the first critic update
+  buffer_size: 20000           # replay capacity in transitions: the whole run fits
+  policy_kwargs: |
+    dict(
+        mode="tdmpc",          # actor: reward stage cost + value as terminal cost (TDMPC); or naive, expert, dmpc
+        horizon=20,            # MPC horizon N in steps of dt = 0.1 s (at most the env's preview_steps = 20)
+        qp_solver="hpipm",     # CasADi conic plugin for the SQP's QPs; the paper used qpOASES ("qpoases")
+        sqp_iterations=1,      # SQP iterations per control step; 1 is the paper's real-time iteration
+        mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian (Section 3.2)
+        net_arch=[64, 64],     # hidden layers of the value MLP
+    )
+  replay_buffer_kwargs:        # the paper's symmetry augmentation: each batch also enters mirrored about the path
+    mirror_obs: "ugv_envs.symmetry:mirror_obs"        # observation mirror (y_e, psi_e, omega, preview dy, ... negated)
+    mirror_action: "ugv_envs.symmetry:mirror_action"  # action mirror (the turn command negated)
+
+# Sparse reward (-0.5 outside the 0.1 m box, else 0), DMPC roll-outs: the paper's sparse setting (Section 4.5).
+UGV/PathTrackingSparse-v0:
+  n_timesteps: 20000           # env steps; sparse training takes longer (the paper: < 45 min on the robot)
+  policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target
+  gamma: 0.98                  # discount of the n-step targets and of the MPC's stages
+  n_steps: 10                  # n of the n-step target R^(n) (paper eq. 4)
+  batch_size: 128              # minibatch M before mirror augmentation
+  train_freq: 1                # Z: train the critic every Z env steps
+  gradient_steps: 3            # critic updates per training
+  tau: 0.005                   # Polyak coefficient of the target critic
+  learning_rate: 1.0e-3        # Adam step size of the critic
+  beta: 1.0e-3                 # weight of the Jacobian penalty
+  weight_decay: 1.0e-5         # lambda of the L2 term in the critic's loss
+  learning_starts: 100         # env steps (driven by the MPC) before the first critic update
+  buffer_size: 20000           # replay capacity in transitions: the whole run fits
+  policy_kwargs: |
+    dict(
+        mode="dmpc",           # actor: value as stage (Lie derivative) and terminal cost (DMPC); no reward needed
+        horizon=20,            # MPC horizon N in steps of dt = 0.1 s
+        qp_solver="hpipm",     # CasADi conic plugin for the SQP's QPs
+        sqp_iterations=1,      # SQP iterations per control step (real-time iteration)
+        mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian
+        net_arch=[64, 64],     # hidden layers of the value MLP
+    )
+  replay_buffer_kwargs:        # the paper's symmetry augmentation
+    mirror_obs: "ugv_envs.symmetry:mirror_obs"        # observation mirror
+    mirror_action: "ugv_envs.symmetry:mirror_action"  # action mirror

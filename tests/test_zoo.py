@@ -13,6 +13,7 @@ import importlib.util
 import inspect
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -229,7 +230,8 @@ def test_two_workers_share_one_sqlite_study(tmp_path: Path) -> None:
         "--storage", url, "--study-name", "shared", "--n-evaluations", "1", "--eval-episodes", "1",
         "--pruner", "none", "--no-optim-plots", "-params", "learning_starts:50", *COMMON,
     ]  # fmt: skip
-    # Optuna creates the study once (load_if_exists): create it first so the two workers only join it.
+    # Create the study first (as the README's `optuna create-study` does), so that the workers only join it: two
+    # processes creating SQLite's tables at the same instant can collide.
     optuna.create_study(storage=url, study_name="shared", direction="maximize")
     env = {**os.environ, "MPLBACKEND": "Agg"}
     workers = [
@@ -242,8 +244,9 @@ def test_two_workers_share_one_sqlite_study(tmp_path: Path) -> None:
     study = optuna.load_study(study_name="shared", storage=url)
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert sorted(t.number for t in complete) == [0, 1]
-    # Each worker ran its own trial and both report the shared study's two finished trials... or at least its own.
-    assert all("Number of finished trials:" in o for o in outputs)
+    # Each worker ran one of the two (Optuna logs "Trial k finished with value: ..." for the trials it runs).
+    finished = [re.findall(r"Trial (\d+) finished with value", o) for o in outputs]
+    assert sorted(n for f in finished for n in f) == ["0", "1"] and all(len(f) == 1 for f in finished)
 
 
 # ----------------------------------------------------------------------------------------------------- the configs

@@ -295,13 +295,17 @@ def _prepare_replay(argv: list[str], command: str) -> list[str]:
     return argv
 
 
-def _prepare_plot(argv: list[str]) -> tuple[list[str], str | None]:
-    """Plot arguments with env ids in RL Zoo's folder form (``UGV/X-v0`` -> ``UGV-X-v0``), and the ``-o`` file."""
+def _prepare_plot(argv: list[str], command: str) -> tuple[list[str], str | None]:
+    """Plot arguments with env ids in RL Zoo's folder form (``UGV/X-v0`` -> ``UGV-X-v0``).
+
+    ``plot`` (RL Zoo's ``plot_train``, which only shows its figure) also takes ``-o FILE``, returned separately; the
+    other plot scripts have their own ``-o``.
+    """
     from huggingface_sb3 import EnvironmentName
 
     argv = list(argv)
     output = None
-    if "-o" in argv or "--output" in argv:
+    if command == "plot" and ("-o" in argv or "--output" in argv):
         i = argv.index("-o") if "-o" in argv else argv.index("--output")
         if i + 1 >= len(argv):
             raise SystemExit("dvmpc-zoo plot: -o/--output needs a file name")
@@ -358,7 +362,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         register()
         _run(module, prog, _prepare_replay(rest, command))
     else:
-        plot_args, output = _prepare_plot(rest)
+        plot_args, output = _prepare_plot(rest, command)
         if output is not None:
             import matplotlib
 

@@ -357,3 +357,9 @@ def test_unknown_command_is_refused() -> None:
 def test_plot_writes_a_png(sac_run: Path) -> None:
     run_zoo(["plot", "--algo", "sac", "--env", ENV, "-f", "logs", "-w", "1", "-o", "curve.png"], sac_run)
     assert (sac_run / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.skipif(importlib.util.find_spec("seaborn") is not None, reason="seaborn is installed")
+def test_plot_without_seaborn_says_what_to_install() -> None:
+    with pytest.raises(SystemExit, match="seaborn"):
+        zoo.main(["plot", "--algo", "sac", "--env", ENV, "-f", "logs"])

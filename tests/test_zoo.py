@@ -226,10 +226,11 @@ def test_optimize_two_trials_in_the_default_journal(tmp_path: Path) -> None:
 def test_two_workers_share_one_sqlite_study(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'study.db'}"
     args = [
-        "train", "--algo", "sac", "--env", ENV, "-n", "100", "-f", "logs", "-optimize", "--n-trials", "1",
+        "train", "--algo", "sac", "--env", ENV, "-n", "50", "-f", "logs", "-optimize", "--n-trials", "1",
         "--storage", url, "--study-name", "shared", "--n-evaluations", "1", "--eval-episodes", "1",
-        "--pruner", "none", "--no-optim-plots", "-params", "learning_starts:50", *COMMON,
+        "--pruner", "none", "--no-optim-plots", "-params", "learning_starts:1000", *COMMON,
     ]  # fmt: skip
+    # (No gradient step: learning_starts > n. What is tested is the shared study, and the tests above train.)
     # Create the study first (as the README's `optuna create-study` does), so that the workers only join it: two
     # processes creating SQLite's tables at the same instant can collide.
     optuna.create_study(storage=url, study_name="shared", direction="maximize")

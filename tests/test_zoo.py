@@ -197,9 +197,9 @@ def test_optimize_two_trials_in_the_default_journal(tmp_path: Path) -> None:
     study = optuna.load_study(study_name=f"dvmpc_{FOLDER}", storage=storage)
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert len(complete) == 2
-    sampled = optuna.trial.FixedTrial(complete[0].params)
-    zoo.sample_dvmpc_params(sampled, 2, 1, {})  # the stored parameters are exactly the sampler's
-    assert set(complete[0].params) == set(complete[1].params)
+    probe = optuna.create_study().ask()
+    zoo.sample_dvmpc_params(probe, 2, 1, {})
+    assert all(set(t.params) == set(probe.params) for t in complete)  # the trials were drawn by the DVMPC sampler
     for trial in complete:
         # A dense reward is <= 0 per step; the objective is the evaluation's mean return.
         assert math.isfinite(trial.value) and trial.value <= 0.0

@@ -208,6 +208,7 @@ def test_optimize_two_trials_in_the_default_journal(tmp_path: Path) -> None:
     # Training from a stored trial (--trial-id) finds the same default study and gets that trial's parameters.
     from rl_zoo3.exp_manager import ExperimentManager
 
+    zoo.register()
     argv = zoo._prepare_train(["--algo", "dvmpc", "--env", ENV, "-f", str(tmp_path / "logs"), "--trial-id", "1"])
     assert argv[-4:] == ["--storage", str(journal), "--study-name", f"dvmpc_{FOLDER}"]
     manager = ExperimentManager(

@@ -91,6 +91,11 @@ class PredictionModel(Protocol):
         the shifted plan's state 1 is compared with ``split_observation(obs_next)[0]``."""
         ...
 
+    # Optional: least-squares form of the reward, for the exact Gauss-Newton curvature of the reward terms.
+    # def reward_residuals(self, x: ca.SX, u: ca.SX, ref: ca.SX) -> ca.SX | None:
+    #     """``rho`` with ``reward(x, u, ref) == -|rho|^2``, or None; absent or None means the MPC uses the
+    #     Gauss-Newton form of ``-r = (sqrt(-r))^2`` instead (see ``sb3_dvmpc.mpc.costs``)."""
+
     # Optional: symmetry maps for replay augmentation. Absent means no augmentation.
     # def mirror_obs(self, obs: np.ndarray) -> np.ndarray: ...
     # def mirror_action(self, action: np.ndarray) -> np.ndarray: ...

@@ -21,6 +21,14 @@ rewrite ``c = (sqrt(c))^2``, i.e. ``g g^T / (2 max(c, value_curvature_floor))``.
 scale-consistent (it does not grow with the square of the value's magnitude)."""
 
 
+HPIPM_FAST_OPTIONS: dict[str, Any] = {
+    "hpipm": {"mode": "speed_abs", "mu0": 1.0, "res_g_max": 1e-6, "res_b_max": 1e-6, "res_d_max": 1e-6, "res_m_max": 1e-6}
+}
+"""``qp_options`` for a faster, less accurate HPIPM: on RTI QPs of the UGV it took 5-7 interior-point iterations where
+the default ("speed" mode, 1e-8 residuals) took 7-11, about half the QP time; the applied input stayed within 1e-4 of
+the exact QP solution, but ill-conditioned tail inputs can differ by 0.1 after a few SQP iterations."""
+
+
 @dataclass(frozen=True)
 class MpcSettings:
     """Options of :class:`~sb3_dvmpc.mpc.sqp.MpcSolver` (the OCP, the SQP and the QP solver)."""

@@ -6,13 +6,15 @@ One control step:
 2. take the initial guess: the previous plan of this ``env_index`` shifted by one stage into the new frame
    (``model.shift_state``), if its state 1 lies within ``warm_start_tolerance`` of ``x0``; otherwise a cold guess
    (``x0`` rolled out with zero input) and ``cold_start_iterations`` instead of ``sqp_iterations``;
-3. per SQP iteration, one call of a single fused CasADi function (through its buffer API, so that Python adds about a
-   microsecond) that linearises the multiple-shooting RK4 dynamics, forms the Gauss-Newton QP
-   (:mod:`sb3_dvmpc.mpc.costs` plus ``mu * I``) in the interleaved variables ``[x0 u0 x1 u1 ... xN]`` that HPIPM
-   needs, solves it with the chosen ``conic`` plugin, and returns the full step ``w + dw``;
-4. check the return code and the finiteness of the solution (several plugins report success while failing), and
-   fall back to a safe action on any failure: the shifted previous plan's input if there was a consistent one, else
-   ``model.safe_action`` (braking). Failures are counted in ``n_failures`` and drop the warm start.
+3. per SQP iteration, one call of a single fused CasADi function through its buffer API (Python adds about a
+   microsecond): it evaluates the value network once for every stage that needs it (a batched matrix "oracle":
+   value, gradient and, for dmpc, Hessian-vector products), linearises the multiple-shooting RK4 dynamics and the
+   costs into the Gauss-Newton QP (:mod:`sb3_dvmpc.mpc.costs` plus ``mu * I``) in the interleaved variables
+   ``[x0 u0 x1 u1 ... xN]`` that HPIPM needs, solves it with the chosen ``conic`` plugin and returns ``w + dw``;
+4. check the return code, the finiteness and the constraint violation of the step (several plugins report success
+   while failing), and fall back to a safe action on any failure: the shifted previous plan's input if there was a
+   consistent one, else ``model.safe_action`` (braking). Failures are counted in ``n_failures`` and drop the warm
+   start.
 
 The value weights enter every function as one parameter vector, held in a numpy array that the buffers point at:
 :meth:`MpcSolver.set_value_parameters` only copies new numbers into it.
@@ -62,9 +64,10 @@ class MpcResult:
 
 _QP_DEFAULTS: dict[str, dict[str, Any]] = {
     # Finite "infinity": HPIPM misbehaves with CasADi's 1e8 default (max-iteration failures).
-    # speed_abs: absolute exit tolerances, the fastest mode (see benchmarks/mpc_speed.py); our own violation check
-    # still rejects an inaccurate step.
-    "hpipm": {"inf": 1e4, "hpipm": {"mode": "speed_abs", "iter_max": 100}},
+    # "speed": agrees with the active-set solvers to ~1e-3 on the ill-conditioned tail inputs, where "speed_abs"
+    # differed by 3e-2 (see HPIPM_FAST_OPTIONS for the faster setting); our own violation check still rejects an
+    # inaccurate step.
+    "hpipm": {"inf": 1e4, "hpipm": {"mode": "speed", "iter_max": 100}},
     # Without enableEqualities qpOASES is 7-10x slower on the gap equalities.
     "qpoases": {"enableEqualities": True, "printLevel": "none", "sparse": True, "schur": False},
     "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10000, "polish": True}},
@@ -296,14 +299,11 @@ class MpcSolver:
             opts.update({"N": n, "nx": [m.nx] * (n + 1), "nu": [m.nu] * n + [0], "ng": [0] * (n + 1)})
         return opts
 
-    def build_step_function(self, mode: str | None = None) -> ca.Function:
-        """The fused SQP iteration of ``mode`` (default: the current one).
+    def build_qp_data_function(self, mode: str | None = None) -> ca.Function:
+        """The Gauss-Newton QP of ``mode`` (default: the current one) at a linearisation point.
 
-        ``Function([w, x0, ref, theta], [w_next, cost, violation, lam_a, lam_x])``: ``w`` is the interleaved primal
-        ``[x0 u0 ... xN]``, ``ref`` the references ``(nr, N+1)``; ``w_next = w + dw`` with ``dw`` the Gauss-Newton
-        QP's solution, ``cost`` the objective at ``w``, ``violation`` the QP step's largest constraint violation
-        (checked by the caller, since several plugins report success while failing). The multipliers are outputs
-        because CasADi's HPIPM interface writes them unconditionally (an unused output crashed it).
+        ``Function([w, x0, ref, theta], [h, g, a, gap, lbx, ubx, cost])``: the QP in the step ``dw`` is
+        ``min 1/2 dw' h dw + g' dw`` s.t. ``a dw = -gap`` and ``lbx <= dw <= ubx``; ``cost`` is the objective at ``w``.
         """
         m = self._model
         settings = self._settings if mode is None else replace(self._settings, mode=mode)
@@ -384,8 +384,24 @@ class MpcSolver:
             v_m, g_m, hq_m = costs.value_oracle(s_m, theta, q_m if dmpc else None)
             if hq_m is None:
                 hq_m = ca.MX.zeros(nv, n_cols)
-        hess, grad, a_qp, gaps, lbx, ubx, cost = post(w, x0, ref, v_m, g_m, hq_m)
+        outs = post(w, x0, ref, v_m, g_m, hq_m)
+        return ca.Function(
+            "sqp_qp_data", [w, x0, ref, theta], outs, ["w", "x0", "ref", "theta"], ["h", "g", "a", "gap", "lbx", "ubx", "cost"]
+        )
 
+    def build_step_function(self, mode: str | None = None) -> ca.Function:
+        """The fused SQP iteration of ``mode`` (default: the current one).
+
+        ``Function([w, x0, ref, theta], [w_next, cost, violation, lam_a, lam_x])``: ``w`` is the interleaved primal
+        ``[x0 u0 ... xN]``, ``ref`` the references ``(nr, N+1)``; ``w_next = w + dw`` with ``dw`` the Gauss-Newton
+        QP's solution, ``cost`` the objective at ``w``, ``violation`` the QP step's largest constraint violation
+        (checked by the caller, since several plugins report success while failing). The multipliers are outputs
+        because CasADi's HPIPM interface writes them unconditionally (an unused output crashed it).
+        """
+        settings = self._settings if mode is None else replace(self._settings, mode=mode)
+        data = self.build_qp_data_function(settings.mode)
+        w, x0, ref, theta = (ca.MX.sym(data.name_in(i), data.sparsity_in(i)) for i in range(4))
+        hess, grad, a_qp, gaps, lbx, ubx, cost = data(w, x0, ref, theta)
         qp = ca.conic("qp", settings.qp_solver, {"h": hess.sparsity(), "a": a_qp.sparsity()}, self._qp_options())
         sol = qp(h=hess, g=grad, a=a_qp, lba=-gaps, uba=-gaps, lbx=lbx, ubx=ubx)
         dw = sol["x"]

@@ -1,0 +1,236 @@
+"""Speed of the RTI-SQP MPC step, per mode, QP solver and horizon, against ipopt solving the same OCP to convergence.
+
+Every row is a closed loop on the "curves" path at tau = 0 (an ideal turn response), 250 control steps (episodes are
+restarted if they end early: with a random value the value modes may leave the track). The value is a 2x64 tanh MLP
+with fixed-seed random weights. The time is that of the whole ``MpcSolver.step`` call, Python included (wall clock;
+the CPU time of the calling thread is given too, since the machine may be shared). Columns: QP solver, mode, horizon
+N, SQP iterations per warm step, median and p95 step ms, CPU median ms, mean SQP iterations, failures, tracking RMS
+(m) and the steps run.
+
+Baseline: CasADi's ipopt on the same OCP (the same RK4 multiple shooting, bounds and exact objective from
+``CostBuilder.objective``), solved to convergence (tol 1e-8) at every step from the same kind of warm start (the
+previous solution shifted by one stage, primal and dual), in its own closed loop of 60 steps; exact Hessian except
+in dmpc (limited-memory: its exact Hessian needs third derivatives of the network).
+
+Run: ``python benchmarks/mpc_speed.py [--quick]``; writes ``benchmarks/results/mpc_speed.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import gymnasium as gym
+import numpy as np
+import torch
+
+from sb3_dvmpc.mpc import CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec, flat_parameters
+from ugv_envs.prediction import UGVPredictionModel
+
+RESULTS = Path(__file__).resolve().parent / "results" / "mpc_speed.json"
+MODES = ("naive", "expert", "tdmpc", "dmpc")
+
+
+def value_weights(model: UGVPredictionModel, seed: int = 0) -> tuple[ValueSpec, np.ndarray]:
+    spec = ValueSpec(model.n_value, (64, 64), input_scale=model.value_input_scale)
+    torch.manual_seed(seed)
+    return spec, flat_parameters(ValueNet(spec).double())
+
+
+def _env(n: int) -> gym.Env:
+    return gym.make("ugv_envs:UGV/PathTracking-v0", path="curves", turn_time_constant=0.0, preview_steps=max(n, 20))
+
+
+def closed_loop(solve: Any, n: int, steps: int) -> dict[str, Any]:
+    """Run ``solve(obs, episode_start) -> (action, iterations, success)`` for ``steps`` steps; time every call."""
+    env = _env(n)
+    obs, _ = env.reset(seed=0)
+    wall, cpu, iters, errors, failures, start = [], [], [], [], 0, True
+    for _ in range(steps):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        action, iterations, success = solve(obs, start)
+        cpu.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - t0)
+        iters.append(iterations)
+        failures += not success
+        obs, _, terminated, truncated, info = env.step(action)
+        errors.append(info["tracking_error"])
+        start = terminated or truncated
+        if start:
+            obs, _ = env.reset()
+    return {
+        "median_ms": float(np.median(wall) * 1e3),
+        "p95_ms": float(np.percentile(wall, 95) * 1e3),
+        "cpu_median_ms": float(np.median(cpu) * 1e3),
+        "sqp_iterations": float(np.mean(iters)),
+        "failures": int(failures),
+        "tracking_rms": float(np.sqrt(np.mean(np.square(errors)))),
+        "steps": steps,
+    }
+
+
+def rti_row(mode: str, qp_solver: str, n: int, iterations: int, steps: int) -> dict[str, Any]:
+    model = _env(n).unwrapped.prediction_model()
+    spec, theta = value_weights(model)
+    solver = MpcSolver(model, MpcSettings(mode=mode, qp_solver=qp_solver, horizon=n, sqp_iterations=iterations), spec)
+    solver.set_value_parameters(theta)
+
+    def solve(obs: np.ndarray, start: bool) -> tuple[np.ndarray, int, bool]:
+        r = solver.step(obs, episode_start=start)
+        return r.action, r.iterations, r.success
+
+    solve(_env(n).reset(seed=0)[0], True)  # build outside the timing
+    row = closed_loop(solve, n, steps)
+    return {"solver": qp_solver, "mode": mode, "N": n, "iterations_per_step": iterations, **row}
+
+
+class IpoptMpc:
+    """The same OCP solved to convergence by ipopt, warm-started from the shifted previous solution."""
+
+    def __init__(self, model: UGVPredictionModel, mode: str, n: int, spec: ValueSpec, theta: np.ndarray) -> None:
+        self.model, self.n = model, n
+        settings = MpcSettings(mode=mode, horizon=n)
+        solver = MpcSolver(model, settings, spec)
+        f_d = solver._discrete_dynamics()  # the RTI's own discretisation
+        costs = CostBuilder(model, settings, spec)
+        nx, nu, nr = model.nx, model.nu, model.nr
+        nz = nx + nu
+        w = ca.MX.sym("w", n * nz + nx)
+        p = ca.MX.sym("p", nx + nr * (n + 1) + spec.n_params)
+        x0, ref, th = p[:nx], ca.reshape(p[nx : nx + nr * (n + 1)], nr, n + 1), p[nx + nr * (n + 1) :]
+        zz = ca.reshape(w[: n * nz], nz, n)
+        xs = ca.horzcat(zz[:nx, :], w[n * nz :])
+        us = zz[nx:, :]
+        gaps = ca.vec(f_d.map(n)(xs[:, :n], us) - xs[:, 1:])
+        objective = costs.objective(xs, us, ref, th)
+        g = ca.vertcat(xs[:, 0] - x0, gaps)
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.tol": 1e-8,
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.mu_init": 1e-4,
+            "ipopt.max_iter": 200,
+        }
+        self.nlp = ca.nlpsol("ipopt_mpc", "ipopt", {"x": w, "p": p, "f": objective, "g": g}, opts)
+        self.lbx, self.ubx = solver._variable_bounds()
+        self.theta = ca.DM(theta)  # cached: converting 4,609 weights per call would dominate
+        self.solver = solver
+        self.prev: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def __call__(self, obs: np.ndarray, start: bool) -> tuple[np.ndarray, int, bool]:
+        m, n = self.model, self.n
+        nx, nu = m.nx, m.nu
+        x0, ref = m.split_observation(obs, n)
+        if start or self.prev is None:
+            xs, us = self.solver._cold_plan(x0)
+            lam_g, lam_x = 0.0, 0.0
+        else:
+            x_prev, u_prev, obs_prev, lam = self.prev
+            xs = m.shift_state(np.vstack([x_prev[1:], x_prev[-1:]]), obs_prev, obs)
+            us = np.vstack([u_prev[1:], u_prev[-1:]])
+            lam_g, lam_x = lam
+        w0 = np.concatenate([np.hstack([xs[:n], us]).ravel(), xs[n]])
+        p = ca.vertcat(ca.DM(x0), ca.DM(ref.ravel()), self.theta)
+        sol = self.nlp(x0=w0, p=p, lbx=self.lbx, ubx=self.ubx, lbg=0, ubg=0, lam_g0=lam_g, lam_x0=lam_x)
+        stats = self.nlp.stats()
+        wv = np.array(sol["x"]).ravel()
+        zz = wv[: n * (nx + nu)].reshape(n, nx + nu)
+        x_plan, u_plan = np.vstack([zz[:, :nx], wv[None, n * (nx + nu) :]]), zz[:, nx:]
+        self.prev = (x_plan, u_plan, obs.copy(), (sol["lam_g"], sol["lam_x"]))
+        return m.action_from_plan(x0, u_plan[0]), int(stats["iter_count"]), bool(stats["success"])
+
+
+def ipopt_row(mode: str, n: int, steps: int) -> dict[str, Any]:
+    """ipopt in closed loop (fewer steps than the RTI rows: each solve costs milliseconds to seconds)."""
+    model = _env(n).unwrapped.prediction_model()
+    spec, theta = value_weights(model)
+    mpc = IpoptMpc(model, mode, n, spec, theta)
+    row = closed_loop(mpc, n, steps)
+    return {"solver": "ipopt (converged)", "mode": mode, "N": n, "iterations_per_step": None, **row}
+
+
+def machine_reference() -> float:
+    """Microseconds of a fixed small CasADi call through the buffer API (to compare machines and loads)."""
+    x = ca.SX.sym("x", 64)
+    f = ca.Function("f", [x], [ca.tanh(ca.mtimes(np.ones((64, 64)) * 0.01, x))])
+    buf, ev = f.buffer()
+    a, r = np.ones(64), np.zeros(64)
+    buf.set_arg(0, memoryview(a))
+    buf.set_res(0, memoryview(r))
+    t0 = time.perf_counter()
+    for _ in range(2000):
+        ev()
+    return (time.perf_counter() - t0) / 2000 * 1e6
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer steps and no qpoases at N=40 (a smoke run)")
+    args = parser.parse_args()
+    steps = 60 if args.quick else 250
+    info = {
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "loadavg_start": os.getloadavg(),
+        "reference_call_us": machine_reference(),
+        "casadi": ca.__version__,
+    }
+    rows = []
+    header = (
+        f"{'solver':18s} {'mode':7s} {'N':>3s} {'it':>3s} {'median':>8s} {'p95':>8s} {'cpu':>8s} "
+        f"{'SQP it':>6s} {'fail':>4s} {'RMS m':>7s}"
+    )
+    print(header)
+
+    def show(row: dict[str, Any]) -> None:
+        rows.append(row)
+        it = "-" if row["iterations_per_step"] is None else str(row["iterations_per_step"])
+        print(
+            f"{row['solver']:18s} {row['mode']:7s} {row['N']:3d} {it:>3s} {row['median_ms']:8.3f} {row['p95_ms']:8.3f} "
+            f"{row['cpu_median_ms']:8.3f} {row['sqp_iterations']:6.2f} {row['failures']:4d} {row['tracking_rms']:7.4f}",
+            flush=True,
+        )
+
+    for mode in MODES:
+        for qp_solver in ("hpipm", "qpoases"):
+            for n in (10, 20, 40):
+                if args.quick and qp_solver == "qpoases" and n == 40:
+                    continue
+                show(rti_row(mode, qp_solver, n, 1, steps))
+        for iterations in (2, 5):
+            show(rti_row(mode, "hpipm", 20, iterations, steps))
+        show(ipopt_row(mode, 20, min(steps, 60)))
+
+    def find(mode: str, solver: str, n: int, it: int | None = 1) -> dict[str, Any]:
+        return next(
+            r for r in rows if r["mode"] == mode and r["solver"] == solver and r["N"] == n and r["iterations_per_step"] == it
+        )
+
+    summary = {}
+    for mode in MODES:
+        rti = find(mode, "hpipm", 20)
+        summary[mode] = {
+            "hpipm_N20_median_ms": rti["median_ms"],
+            "hpipm_N20_p95_over_median": rti["p95_ms"] / rti["median_ms"],
+            "ipopt_over_rti": find(mode, "ipopt (converged)", 20, None)["median_ms"] / rti["median_ms"],
+            "hpipm_N40_over_N10": find(mode, "hpipm", 40)["median_ms"] / find(mode, "hpipm", 10)["median_ms"],
+            "ms_per_extra_iteration": (find(mode, "hpipm", 20, 5)["median_ms"] - rti["median_ms"]) / 4,
+            "qpoases_over_hpipm_N20": find(mode, "qpoases", 20)["median_ms"] / rti["median_ms"],
+        }
+    info["loadavg_end"] = os.getloadavg()
+    print(json.dumps(summary, indent=1))
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps({"machine": info, "rows": rows, "summary": summary}, indent=1))
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,138 @@
+"""The mode objectives: PSD curvature, the DMPC Lie-derivative stage term, consistency with the exact objective."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+import torch
+
+from sb3_dvmpc.mpc import CostBuilder, MpcSettings, ValueNet, ValueSpec, flat_parameters
+from sb3_dvmpc.mpc.value import casadi_value_oracle
+from ugv_envs.prediction import UGVPredictionModel
+
+MODEL = UGVPredictionModel()
+SPEC = ValueSpec(5, (32, 32), input_scale=MODEL.value_input_scale, output_scale=2.0)
+
+
+def _theta(seed: int = 0) -> np.ndarray:
+    torch.manual_seed(seed)
+    net = ValueNet(SPEC).double()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.mul_(3.0)
+    return flat_parameters(net)
+
+
+def _random_stage(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    x = np.array([rng.normal(0, 0.3), rng.normal(0, 0.3), rng.normal(0, 0.5), rng.uniform(-0.5, 1.0), rng.uniform(-1.5, 1.5)])
+    u = rng.normal(0, 1.0, 2)
+    ref = np.array([rng.normal(0, 0.5), rng.normal(0, 0.5), rng.normal(0, 0.5)])
+    ref_next = ref + np.array([0.05 * np.cos(ref[2]), 0.05 * np.sin(ref[2]), rng.normal(0, 0.05)])
+    return x, u, ref, ref_next
+
+
+_S, _Q, _T = ca.MX.sym("s", 5), ca.MX.sym("q", 5), ca.MX.sym("t", SPEC.n_params)
+_ORACLE = ca.Function("o", [_S, _Q, _T], list(casadi_value_oracle(SPEC, _S, _T, _Q)))
+
+
+def _oracle(theta: np.ndarray, s: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return tuple(np.array(v).ravel() for v in _ORACLE(s, q, theta))
+
+
+@pytest.mark.parametrize(
+    ("mode", "curvature"),
+    [
+        ("naive", "gauss_newton"),
+        ("expert", "gauss_newton"),
+        ("tdmpc", "gauss_newton"),
+        ("tdmpc", "outer_product"),
+        ("dmpc", "gauss_newton"),
+    ],
+)
+def test_hessians_are_psd(mode: str, curvature: str) -> None:
+    settings = MpcSettings(mode=mode, value_curvature=curvature, reward_weight=1.0, input_weight=0.1)
+    cb = CostBuilder(MODEL, settings, SPEC)
+    theta = _theta(1)
+    rng = np.random.default_rng(0)
+    stage, term = cb.stage_function(), cb.terminal_function()
+    if mode in ("tdmpc", "dmpc"):
+        points, value_term, value_stage = cb.value_points_function(), cb.value_terminal_function(), cb.value_stage_function()
+    for _ in range(15):
+        x, u, ref, ref_next = _random_stage(rng)
+        blocks = [np.array(stage(x, u, ref, ref_next, 0.9)[2]), np.array(term(x, ref, ref_next, 0.9)[2])]
+        if mode in ("tdmpc", "dmpc"):
+            s, q = (np.array(a).ravel() for a in points(x, u, ref, ref_next))
+            v, g, hq = _oracle(theta, s, q)
+            blocks.append(np.array(value_term(x, ref, 0.7, v, g)[2]))
+            if mode == "dmpc":
+                blocks.append(np.array(value_stage(x, u, ref, ref_next, 0.9, g, hq)[2]))
+        for h in blocks:
+            np.testing.assert_allclose(h, h.T, atol=1e-12)
+            assert np.linalg.eigvalsh(h).min() >= -1e-10 * max(1.0, np.abs(h).max())
+
+
+def test_dmpc_stage_term_equals_finite_difference_lie_derivative() -> None:
+    """``dt dV/dt`` along the model and the moving reference, symbolic vs central differences of V."""
+    cb = CostBuilder(MODEL, MpcSettings(mode="dmpc"), SPEC)
+    theta = _theta(2)
+    value = ca.Function("V", [cb.x, cb.ref, cb.theta], [cb.value(cb.x, cb.ref)])
+    rate = cb.value_rate_function()
+    stage_value = cb.value_stage_function()
+    points = cb.value_points_function()
+    f = MODEL.dynamics()
+    dt, h = MODEL.dt, 1e-6
+    z_sym = ca.vertcat(cb.x, cb.u)
+    exact = ca.Function(
+        "c",
+        [cb.x, cb.u, cb.ref, cb.ref_next, cb.theta],
+        [ca.gradient(-0.95 * dt * cb.value_rate(cb.x, cb.u, cb.ref, cb.ref_next), z_sym)],
+    )
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        x, u, ref, ref_next = _random_stage(rng)
+        x_dot = np.array(f(x, u)).ravel()
+        r_dot = (ref_next - ref) / dt
+        fd = (float(value(x + h * x_dot, ref + h * r_dot, theta)) - float(value(x - h * x_dot, ref - h * r_dot, theta))) / (
+            2 * h
+        )
+        symbolic = float(rate(x, u, ref, ref_next, theta))
+        assert dt * symbolic == pytest.approx(dt * fd, abs=1e-8, rel=1e-6)
+        # The QP's stage term from the batched oracle: the same value and the gradient of that cost.
+        s, q = (np.array(a).ravel() for a in points(x, u, ref, ref_next))
+        _, g, hq = _oracle(theta, s, q)
+        c, grad, _ = stage_value(x, u, ref, ref_next, 0.95, g, hq)
+        assert float(c) == pytest.approx(-0.95 * dt * symbolic, abs=1e-10, rel=1e-8)
+        np.testing.assert_allclose(
+            np.array(grad).ravel(), np.array(exact(x, u, ref, ref_next, theta)).ravel(), atol=1e-9, rtol=1e-7
+        )
+
+
+def test_dense_reward_is_least_squares_with_exact_gauss_newton() -> None:
+    """Naive: stage cost is ``-gamma^(k-1) r`` and its curvature is ``2 J^T J`` of the residuals (x_e, y_e)."""
+    cb = CostBuilder(MODEL, MpcSettings(mode="naive"), None)
+    stage = cb.stage_function()
+    rng = np.random.default_rng(4)
+    reward = ca.Function("r", [cb.x, cb.u, cb.ref], [MODEL.reward(cb.x, cb.u, cb.ref)])
+    rho = ca.Function(
+        "rho", [cb.x, cb.u, cb.ref], [ca.jacobian(MODEL.reward_residuals(cb.x, cb.u, cb.ref), ca.vertcat(cb.x, cb.u))]
+    )
+    for _ in range(10):
+        x, u, ref, ref_next = _random_stage(rng)
+        c, _, hess = stage(x, u, ref, ref_next, 0.9)
+        assert float(c) == pytest.approx(-0.9 * float(reward(x, u, ref)), rel=1e-12)
+        jac = np.array(rho(x, u, ref))
+        np.testing.assert_allclose(np.array(hess), 2 * 0.9 * jac.T @ jac, atol=1e-12)
+
+
+def test_modes_needing_the_reward_refuse_a_sparse_model() -> None:
+    sparse = UGVPredictionModel(reward="sparse")
+    for mode in ("naive", "tdmpc"):
+        with pytest.raises(ValueError, match="not differentiable"):
+            CostBuilder(sparse, MpcSettings(mode=mode), SPEC)
+    with pytest.raises(ValueError, match="not differentiable"):
+        CostBuilder(sparse, MpcSettings(mode="dmpc", reward_weight=1.0), SPEC)
+    CostBuilder(sparse, MpcSettings(mode="dmpc"), SPEC)  # the paper's DMPC needs no reward
+    CostBuilder(sparse, MpcSettings(mode="expert"), None)
+    with pytest.raises(ValueError, match="value_spec"):
+        CostBuilder(MODEL, MpcSettings(mode="tdmpc"), None)

@@ -1,0 +1,86 @@
+"""The UGV's prediction model agrees with the env it predicts."""
+
+from __future__ import annotations
+
+import pickle
+
+import casadi as ca
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from sb3_dvmpc.mpc import MpcSettings, MpcSolver, PredictionModel, check_prediction_model
+from ugv_envs.model import control_point
+from ugv_envs.prediction import UGVPredictionModel
+
+
+def _env(path: str = "curves", tau: float = 0.0, reward: str = "dense") -> gym.Env:
+    return gym.make("ugv_envs:UGV/PathTracking-v0", path=path, turn_time_constant=tau, reward=reward)
+
+
+def test_implements_the_protocol_and_pickles() -> None:
+    model = UGVPredictionModel()
+    check_prediction_model(model)
+    assert isinstance(model, PredictionModel)
+    assert pickle.loads(pickle.dumps(model)) == model
+    assert _env().unwrapped.prediction_model() == model
+
+
+def test_split_observation_places_the_control_point_at_the_error() -> None:
+    env = _env(path="random")
+    model = env.unwrapped.prediction_model()
+    obs, _ = env.reset(seed=3)
+    x0, ref = model.split_observation(obs, 20)
+    px, py = control_point(x0, model.params)
+    assert (px, py, x0[2]) == pytest.approx(tuple(obs[:3]), abs=1e-6)
+    np.testing.assert_allclose(x0[3:], obs[5:7], atol=1e-7)
+    assert ref.shape == (21, 3) and np.all(ref[0] == 0)
+    np.testing.assert_allclose(ref[1:].ravel(), obs[7:], atol=1e-7)
+    with pytest.raises(ValueError, match="1..20"):
+        model.split_observation(obs, 21)
+
+
+def test_value_input_and_reward_match_the_env() -> None:
+    for reward in ("dense", "sparse"):
+        env = _env(path="random", reward=reward)
+        model = env.unwrapped.prediction_model()
+        x, u, r = ca.SX.sym("x", 5), ca.SX.sym("u", 2), ca.SX.sym("r", 3)
+        value_input = ca.Function("s", [x, r], [model.value_input(x, r)])
+        reward_fn = ca.Function("rw", [x, u, r], [model.reward(x, u, r)])
+        obs, _ = env.reset(seed=1)
+        rng = np.random.default_rng(0)
+        for _ in range(15):
+            obs, rew, *_ = env.step(rng.uniform(-1, 1, 2))
+            x0, ref = model.split_observation(obs, 20)
+            np.testing.assert_allclose(np.array(value_input(x0, ref[0])).ravel(), model.value_input_from_obs(obs), atol=1e-6)
+            # The reward of a step is the reward of the state it reached: the new observation's.
+            assert float(reward_fn(x0, np.zeros(2), ref[0])) == pytest.approx(rew, abs=1e-6)
+
+
+def test_shifted_plan_state_matches_the_next_observation_at_tau_zero() -> None:
+    """At tau = 0 the nominal model is the plant, so the shifted plan's state 1 is the next initial state."""
+    env = _env(path="curves")
+    model = env.unwrapped.prediction_model()
+    solver = MpcSolver(model, MpcSettings(mode="expert"))
+    obs, _ = env.reset(seed=0)
+    for k in range(30):
+        result = solver.step(obs, episode_start=k == 0)
+        next_obs, *_ = env.step(result.action)
+        shifted = model.shift_state(result.x_plan[1:], obs, next_obs)
+        x0_next, _ = model.split_observation(next_obs, 20)
+        np.testing.assert_allclose(shifted[0], x0_next, atol=1e-4)
+        obs = next_obs
+
+
+def test_actions_by_hand() -> None:
+    model = UGVPredictionModel()
+    # v0 + a dt = 0.5 + 1 * 0.1 = 0.6 m/s -> (0.6 - 0.25) / 0.75; omega 0.2 + 3 * 0.1 = 0.5 -> 0.5 / 1.5.
+    np.testing.assert_allclose(
+        model.action_from_plan(np.array([0, 0, 0, 0.5, 0.2]), np.array([1.0, 3.0])), [0.35 / 0.75, 1 / 3]
+    )
+    # Braking from (0.5, -1.0): v -> 0.4 (a_max dt = 0.1), omega -> -0.7 (alpha_max dt = 0.3).
+    np.testing.assert_allclose(model.safe_action(np.array([0, 0, 0, 0.5, -1.0])), [0.15 / 0.75, -0.7 / 1.5])
+    # Braking never overshoots zero.
+    np.testing.assert_allclose(model.safe_action(np.array([0, 0, 0, 0.05, 0.1])), [-0.25 / 0.75, 0.0])
+    with pytest.raises(ValueError, match="reward"):
+        UGVPredictionModel(reward="shaped")

@@ -122,6 +122,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tune", action="store_true", help="run the Expert weight grid search first")
     parser.add_argument("--tune-only", action="store_true", help="run only the grid search (keep the table)")
+    parser.add_argument(
+        "--prototype",
+        action="store_true",
+        help="also run Expert MPC with the weights of the notes' prototype (position 5, psi 0.5, velocities 0.1, inputs 0.01)",
+    )
     args = parser.parse_args()
     if args.tune_only:
         previous = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
@@ -148,6 +153,20 @@ def main() -> None:
                     flush=True,
                 )
     out["table"] = table
+    if args.prototype:
+        q = np.array([5.0, 5.0, 0.5, 0.1, 0.1])
+        model = _WeightedModel(UGVPredictionModel(), q, np.array([0.01, 0.01]), q)
+        proto = []
+        for path in PATHS:
+            for tau in TAUS:
+                m = run_episode(path, tau, "expert", model)
+                proto.append({"mode": "expert (prototype weights)", "path": path, "tau": tau, **m})
+                print(
+                    f"{'expert*':7s} {path:13s} {tau:4.1f} {m['rms_error']:8.4f} {m['max_error']:7.3f} {m['return']:9.2f} "
+                    f"{str(m['terminated']):>5s} {m['failures']:4d} {m['median_step_ms']:6.2f}",
+                    flush=True,
+                )
+        out["expert_prototype_weights"] = {"q": q.tolist(), "r": [0.01, 0.01], "table": proto}
     out["wall_time_s"] = time.perf_counter() - start
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     # Keep an earlier tuning run when this one did not tune.

@@ -7,6 +7,8 @@ the CPU time of the calling thread is given too, since the machine may be shared
 N, SQP iterations per warm step, median and p95 step ms, CPU median ms, mean SQP iterations, failures, tracking RMS
 (m) and the steps run.
 
+"hpipm (fast)" rows use ``HPIPM_FAST_OPTIONS`` (looser interior-point tolerances).
+
 Baseline: CasADi's ipopt on the same OCP (the same RK4 multiple shooting, bounds and exact objective from
 ``CostBuilder.objective``), solved to convergence (tol 1e-8) at every step from the same kind of warm start (the
 previous solution shifted by one stage, primal and dual), in its own closed loop of 60 steps; exact Hessian except
@@ -30,7 +32,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from sb3_dvmpc.mpc import CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec, flat_parameters
+from sb3_dvmpc.mpc import HPIPM_FAST_OPTIONS, CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec, flat_parameters
 from ugv_envs.prediction import UGVPredictionModel
 
 RESULTS = Path(__file__).resolve().parent / "results" / "mpc_speed.json"
@@ -75,10 +77,15 @@ def closed_loop(solve: Any, n: int, steps: int) -> dict[str, Any]:
     }
 
 
-def rti_row(mode: str, qp_solver: str, n: int, iterations: int, steps: int) -> dict[str, Any]:
+def rti_row(mode: str, qp_solver: str, n: int, iterations: int, steps: int, fast: bool = False) -> dict[str, Any]:
     model = _env(n).unwrapped.prediction_model()
     spec, theta = value_weights(model)
-    solver = MpcSolver(model, MpcSettings(mode=mode, qp_solver=qp_solver, horizon=n, sqp_iterations=iterations), spec)
+    settings = MpcSettings(mode=mode, qp_solver=qp_solver, horizon=n, sqp_iterations=iterations)
+    if fast:
+        settings = MpcSettings(
+            mode=mode, qp_solver=qp_solver, horizon=n, sqp_iterations=iterations, qp_options=HPIPM_FAST_OPTIONS
+        )
+    solver = MpcSolver(model, settings, spec)
     solver.set_value_parameters(theta)
 
     def solve(obs: np.ndarray, start: bool) -> tuple[np.ndarray, int, bool]:
@@ -87,7 +94,8 @@ def rti_row(mode: str, qp_solver: str, n: int, iterations: int, steps: int) -> d
 
     solve(_env(n).reset(seed=0)[0], True)  # build outside the timing
     row = closed_loop(solve, n, steps)
-    return {"solver": qp_solver, "mode": mode, "N": n, "iterations_per_step": iterations, **row}
+    label = f"{qp_solver} (fast)" if fast else qp_solver
+    return {"solver": label, "mode": mode, "N": n, "iterations_per_step": iterations, **row}
 
 
 class IpoptMpc:
@@ -207,6 +215,7 @@ def main() -> None:
                 show(rti_row(mode, qp_solver, n, 1, steps))
         for iterations in (2, 5):
             show(rti_row(mode, "hpipm", 20, iterations, steps))
+        show(rti_row(mode, "hpipm", 20, 1, steps, fast=True))
         show(ipopt_row(mode, 20, min(steps, 60)))
 
     def find(mode: str, solver: str, n: int, it: int | None = 1) -> dict[str, Any]:
@@ -224,6 +233,7 @@ def main() -> None:
             "hpipm_N40_over_N10": find(mode, "hpipm", 40)["median_ms"] / find(mode, "hpipm", 10)["median_ms"],
             "ms_per_extra_iteration": (find(mode, "hpipm", 20, 5)["median_ms"] - rti["median_ms"]) / 4,
             "qpoases_over_hpipm_N20": find(mode, "qpoases", 20)["median_ms"] / rti["median_ms"],
+            "hpipm_fast_N20_median_ms": find(mode, "hpipm (fast)", 20)["median_ms"],
         }
     info["loadavg_end"] = os.getloadavg()
     print(json.dumps(summary, indent=1))

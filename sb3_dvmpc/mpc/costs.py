@@ -5,14 +5,11 @@ step k arrives with the state it reaches (gymnasium's convention, and the UGV en
 discounted by ``gamma^k``. So ``R(x_j) = -gamma^(j-1) r(x_j, u_j, ref_j)`` sits on stage ``j = 1..N`` (stage 0's state is
 fixed; the terminal stage has no input and passes zeros):
 
-==========  =========================================================  ============================================
-mode        stage cost ``c_k``                                         terminal cost ``c_N``
-==========  =========================================================  ============================================
-``naive``   ``R(x_k)``                                                 ``R(x_N)`` (the reward as terminal cost)
-``expert``  ``e_k^T Q e_k + u_k^T R u_k`` (``e = model.tracking_error``)  ``e_N^T Q_N e_N``
-``tdmpc``   ``R(x_k)``                                                 ``R(x_N) - w_T gamma^N V(x_N)`` (paper eq. 3)
-``dmpc``    ``-gamma^k dt dV/dt (x_k, u_k) + w_r R(x_k)``                ``w_r R(x_N) - w_T gamma^N V(x_N)`` (eq. 5)
-==========  =========================================================  ============================================
+* ``naive``: stage ``R(x_k)``; terminal ``R(x_N)`` (the reward as stage and terminal cost);
+* ``expert``: stage ``e_k^T Q e_k + u_k^T R u_k`` with ``e = model.tracking_error``; terminal ``e_N^T Q_N e_N``;
+* ``tdmpc``: stage ``R(x_k)``; terminal ``R(x_N) - w_T gamma^N V(x_N)`` (paper eq. 3);
+* ``dmpc``: stage ``-gamma^k dt dV/dt (x_k, u_k) + w_r R(x_k)``; terminal ``w_r R(x_N) - w_T gamma^N V(x_N)``
+  (paper eq. 5);
 
 plus ``input_weight * |u_k|^2`` on every stage (``w_T`` = ``terminal_value_weight``, ``w_r`` = ``reward_weight``).
 ``V(x, ref) = V_theta(model.value_input(x, ref))``; ``dV/dt`` is its

@@ -67,9 +67,10 @@ class MpcSettings:
     """RK4 steps per shooting interval, >= 1."""
     warm_start_tolerance: float = 0.2
     """A warm start is reused only if the shifted previous plan's state 1 is within this max-norm distance (state
-    units: m, rad, m/s, rad/s) of the new initial state; otherwise the solver cold-starts."""
-    jit: bool = False
-    """Compile the step function with CasADi's JIT (needs a C compiler; seconds of compile time)."""
+    units: m, rad, m/s, rad/s) of the new initial state; otherwise the solver cold-starts. On the UGV the model
+    mismatch moves state 1 by at most 0.03 (tau = 0.6) to 0.14 (tau = 0.8, mostly heading) per step in closed loop,
+    so 0.2 keeps every closed-loop warm start, while an unrelated observation (errors of tenths of metres or
+    radians) cold-starts."""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -97,5 +98,3 @@ class MpcSettings:
                 raise ValueError(f"MpcSettings.{name}={value!r} must be a finite number {bound}.")
         if not (isinstance(self.gamma, (int, float)) and 0 < self.gamma <= 1):
             raise ValueError(f"MpcSettings.gamma={self.gamma!r} must be in (0, 1].")
-        if not isinstance(self.jit, bool):
-            raise ValueError(f"MpcSettings.jit={self.jit!r} must be a bool.")

@@ -408,14 +408,12 @@ class MpcSolver:
         violation = ca.mmax(
             ca.vertcat(ca.fabs(ca.mtimes(a_qp, dw) + gaps) / (1 + ca.mmax(ca.fabs(gaps))), lbx - dw, dw - ubx, 0)
         )
-        opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}} if settings.jit else {}
         return ca.Function(
             f"sqp_step_{settings.mode}",
             [w, x0, ref, theta],
             [w + dw, cost, violation, sol["lam_a"], sol["lam_x"]],
             ["w", "x0", "ref", "theta"],
             ["w_next", "cost", "violation", "lam_a", "lam_x"],
-            opts,
         )
 
     def _step_function(self) -> _StepFunction:

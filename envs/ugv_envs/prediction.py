@@ -18,6 +18,7 @@ MPC's velocity states. On an observation that is ``obs[..., [0, 1, 2, 5, 6]]``.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import casadi as ca
@@ -120,7 +121,7 @@ class UGVPredictionModel:
         obs = self._check_obs(obs)
         x_e, y_e, psi_e = obs[0], obs[1], obs[2]
         l = self.params.l  # noqa: E741
-        x0 = np.array([x_e - l * np.cos(psi_e), y_e - l * np.sin(psi_e), psi_e, obs[CMD_SLICE][0], obs[CMD_SLICE][1]])
+        x0 = np.array([x_e - l * math.cos(psi_e), y_e - l * math.sin(psi_e), psi_e, obs[CMD_SLICE][0], obs[CMD_SLICE][1]])
         ref = np.zeros((horizon + 1, 3))
         ref[1:] = obs[PREVIEW_START : PREVIEW_START + 3 * horizon].reshape(horizon, 3)
         return x0, ref
@@ -180,8 +181,12 @@ class UGVPredictionModel:
 
     def action_from_plan(self, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
         """The normalised next command ``command_to_action([v0 + a0 dt, omega0 + alpha0 dt])``, clipped to [-1, 1]."""
-        cmd = np.array([x0[3] + u0[0] * self.dt, x0[4] + u0[1] * self.dt])
-        return np.clip(command_to_action(cmd, self.params), -1.0, 1.0)
+        p = self.params
+        # Scalar arithmetic: this runs every control step, where numpy's per-call overhead dominates.
+        v_mid, v_half = 0.5 * (p.v_max + p.v_min), 0.5 * (p.v_max - p.v_min)
+        a_v = (float(x0[3]) + float(u0[0]) * p.dt - v_mid) / v_half
+        a_w = (float(x0[4]) + float(u0[1]) * p.dt) / p.omega_max
+        return np.array([min(max(a_v, -1.0), 1.0), min(max(a_w, -1.0), 1.0)])
 
     def safe_action(self, x0: np.ndarray) -> np.ndarray:
         """Brake: move both commands toward zero at the acceleration limits."""
@@ -198,15 +203,14 @@ class UGVPredictionModel:
         shifted by a multiple of 2 pi so that the first row's is nearest to ``obs_next``'s (wrapped) heading error,
         so that a plan compares with the next initial state although the observation wraps angles.
         """
-        obs_prev = self._check_obs(obs_prev)
-        obs_next = self._check_obs(obs_next)
-        dx, dy, dpsi = obs_prev[PREVIEW_START : PREVIEW_START + 3]
+        if len(obs_prev) != self.obs_dim or len(obs_next) != self.obs_dim:
+            raise ValueError(f"observations must have length {self.obs_dim} (preview_steps={self.preview_steps}).")
+        dx, dy, dpsi = float(obs_prev[PREVIEW_START]), float(obs_prev[PREVIEW_START + 1]), float(obs_prev[PREVIEW_START + 2])
         x = np.array(x, dtype=float, copy=True)
-        c, s = np.cos(dpsi), np.sin(dpsi)
+        c, s = math.cos(dpsi), math.sin(dpsi)
         px, py = x[..., 0] - dx, x[..., 1] - dy
         x[..., 0] = c * px + s * py
         x[..., 1] = -s * px + c * py
-        x[..., 2] = x[..., 2] - dpsi
-        first = x[0, 2] if x.ndim == 2 else x[2]
-        x[..., 2] -= 2 * np.pi * np.round((first - obs_next[2]) / (2 * np.pi))
+        first = float(x[0, 2] if x.ndim == 2 else x[2]) - dpsi
+        x[..., 2] -= dpsi + 2 * math.pi * round((first - float(obs_next[2])) / (2 * math.pi))
         return x

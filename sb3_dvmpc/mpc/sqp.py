@@ -528,4 +528,7 @@ class MpcSolver:
         if action is None or not np.all(np.isfinite(action)):
             action = np.asarray(m.safe_action(x0), dtype=float)
             xs, us = self._cold_plan(x0)
+            if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(us))):
+                # Even the model's rollout is not finite: report a plan that holds the initial state.
+                xs, us = np.tile(x0, (n + 1, 1)), np.zeros((n, nu))
         return MpcResult(action, status, False, time.perf_counter() - t_start, iterations, xs, us, math.nan, warm_started)

@@ -43,9 +43,9 @@ class MpcResult:
     action: np.ndarray
     """Env action ``(n_act,)``; finite even when the solve failed."""
     status: str
-    """``"solved"``, or the failure: ``"qp_failed"`` (the QP solver reported an error, e.g. infeasible),
-    ``"qp_inaccurate"`` (it claimed success but its step violates the constraints), ``"non_finite"`` (NaN/inf in the
-    QP data, the step or the action) or ``"linearisation_failed"``."""
+    """``"solved"``, or the failure: ``"qp_inaccurate"`` (the QP step violates the linearised constraints, as any
+    answer to an infeasible QP does), ``"non_finite"`` (NaN/inf in the step, the cost or the action) or
+    ``"qp_failed"`` (the CasADi call itself returned an error)."""
     success: bool
     """True if every SQP iteration succeeded."""
     solve_time: float
@@ -292,8 +292,10 @@ class MpcSolver:
     def _qp_options(self) -> dict[str, Any]:
         s = self._settings
         opts = _merge(_QP_DEFAULTS[s.qp_solver], dict(s.qp_options))
-        # Make a failed QP fail the fused function's evaluation, so that its return code reports it.
-        opts.update({"error_on_fail": True, "print_time": False})
+        # A plugin error inside the fused function makes CasADi print the whole QP (hundreds of lines) to stdout, and
+        # its status is not visible through the fused call anyway: the step is judged by our own checks instead
+        # (finite, and within tolerance of every constraint; an infeasible QP's answer cannot pass the latter).
+        opts.update({"error_on_fail": False, "print_time": False})
         if s.qp_solver == "hpipm":
             m, n = self._model, self.horizon
             opts.update({"N": n, "nx": [m.nx] * (n + 1), "nu": [m.nu] * n + [0], "ng": [0] * (n + 1)})

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from sb3_dvmpc.mpc import CostBuilder, MpcSettings, ValueNet, ValueSpec, flat_parameters
+from sb3_dvmpc.mpc import CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec, flat_parameters
 from sb3_dvmpc.mpc.value import casadi_value_oracle
 from ugv_envs.prediction import UGVPredictionModel
 
@@ -136,3 +136,30 @@ def test_modes_needing_the_reward_refuse_a_sparse_model() -> None:
     CostBuilder(sparse, MpcSettings(mode="expert"), None)
     with pytest.raises(ValueError, match="value_spec"):
         CostBuilder(MODEL, MpcSettings(mode="tdmpc"), None)
+
+
+@pytest.mark.parametrize("mode", ["naive", "expert", "tdmpc", "dmpc"])
+def test_qp_gradient_and_cost_are_those_of_the_exact_objective(mode: str) -> None:
+    """The assembled QP (value oracle, chain rules, reward timing, discounts) has the exact objective's cost and
+    gradient; only its Hessian is approximated."""
+    n = 6
+    model = UGVPredictionModel(preview_steps=n)
+    settings = MpcSettings(mode=mode, horizon=n, reward_weight=0.5, input_weight=0.01, gamma=0.9)
+    solver = MpcSolver(model, settings, SPEC)
+    data = solver.build_qp_data_function()
+    builder = CostBuilder(model, settings, SPEC)
+    nz = model.nx + model.nu
+    w = ca.MX.sym("w", n * nz + model.nx)
+    ref, theta = ca.MX.sym("r", 3, n + 1), ca.MX.sym("t", SPEC.n_params)
+    zz = ca.reshape(w[: n * nz], nz, n)
+    objective = builder.objective(ca.horzcat(zz[: model.nx, :], w[n * nz :]), zz[model.nx :, :], ref, theta)
+    exact = ca.Function("J", [w, ref, theta], [objective, ca.gradient(objective, w)])
+    rng = np.random.default_rng(6)
+    th = _theta(4)
+    for _ in range(3):
+        w0 = rng.normal(0, 0.3, n * nz + model.nx)
+        refs = np.cumsum(np.tile([[0.05], [0.0], [0.02]], (1, n + 1)), axis=1) + rng.normal(0, 0.02, (3, n + 1))
+        out = data(w0, w0[:5], refs, th)
+        cost, grad = exact(w0, refs, th)
+        assert float(out[6]) == pytest.approx(float(cost), rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(np.array(out[1]).ravel(), np.array(grad).ravel(), rtol=1e-7, atol=1e-10)

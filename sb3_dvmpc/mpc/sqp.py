@@ -51,7 +51,7 @@ class MpcResult:
     solve_time: float
     """Wall time of the whole step in seconds, Python included."""
     iterations: int
-    """SQP iterations (QPs) run."""
+    """SQP iterations (QPs) run, the failed one included."""
     x_plan: np.ndarray
     """Planned states ``(N+1, nx)`` (on failure: the fallback plan)."""
     u_plan: np.ndarray
@@ -502,9 +502,9 @@ class MpcSolver:
         fn.x0[:] = x0
         fn.ref[:] = ref.ravel()  # (N+1, nr) row-major = CasADi's (nr, N+1) column-major
 
-        iterations = s.sqp_iterations if warm_started else s.cold_start_iterations
-        status = "solved"
-        for _ in range(iterations):
+        status, iterations = "solved", 0
+        for _ in range(s.sqp_iterations if warm_started else s.cold_start_iterations):
+            iterations += 1
             status = fn.iterate()
             if status != "solved":
                 break

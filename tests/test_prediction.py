@@ -84,3 +84,15 @@ def test_actions_by_hand() -> None:
     np.testing.assert_allclose(model.safe_action(np.array([0, 0, 0, 0.05, 0.1])), [-0.25 / 0.75, 0.0])
     with pytest.raises(ValueError, match="reward"):
         UGVPredictionModel(reward="shaped")
+
+
+def test_mirror_maps_make_the_mpc_equivariant() -> None:
+    """The mirrored observation gets the mirrored action: the model's mirror maps match its dynamics and costs."""
+    env = _env(path="random")
+    model = env.unwrapped.prediction_model()
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        action = MpcSolver(model, MpcSettings(mode="expert")).step(obs).action
+        mirrored = MpcSolver(model, MpcSettings(mode="expert")).step(model.mirror_obs(obs)).action
+        np.testing.assert_allclose(model.mirror_action(mirrored), action, atol=1e-6)
+        np.testing.assert_allclose(model.mirror_obs(model.mirror_obs(obs)), obs)

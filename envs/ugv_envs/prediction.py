@@ -24,12 +24,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ugv_envs import symmetry
+from ugv_envs.frenet import CMD_SLICE, PREVIEW_START
 from ugv_envs.model import NU, NX, UnicycleParams, casadi_dynamics, command_to_action
 
-# Observation layout (the team contract; ugv_envs.frenet holds the same constants).
-N_ERR: int = 5
-CMD_SLICE: slice = slice(5, 7)
-PREVIEW_START: int = 7
 VALUE_INDEX: tuple[int, ...] = (0, 1, 2, 5, 6)
 """Observation entries that form the value input."""
 
@@ -195,6 +193,16 @@ class UGVPredictionModel:
         w = np.sign(x0[4]) * max(abs(x0[4]) - p.alpha_max * p.dt, 0.0)
         cmd = np.array([np.clip(v, p.v_min, p.v_max), np.clip(w, -p.omega_max, p.omega_max)])
         return np.clip(command_to_action(cmd, p), -1.0, 1.0)
+
+    # ---- symmetry (optional members of the interface: the replay buffer's mirror augmentation) ---------------------
+
+    def mirror_obs(self, obs: Any) -> Any:
+        """The mirror image about the reference path of observations ``(..., obs_dim)`` (``ugv_envs.symmetry``)."""
+        return symmetry.mirror_obs(obs)
+
+    def mirror_action(self, action: Any) -> Any:
+        """The mirror image of actions ``(..., 2)``: the turn command negated (``ugv_envs.symmetry``)."""
+        return symmetry.mirror_action(action)
 
     def shift_state(self, x: np.ndarray, obs_prev: np.ndarray, obs_next: np.ndarray) -> np.ndarray:
         """Re-express states ``(K, 5)`` from ``obs_prev``'s reference frame in the next one.

@@ -5,11 +5,13 @@ every evaluation path (the paper's fixed starts) with the plant's turning lag ta
 model always assumes tau = 0. Reported: RMS tracking error of the control point (m), the episode return, whether
 the episode terminated (left the track), MPC failures, and the median step time.
 
-``--tune`` first runs the grid search that chose the Expert MPC's weights (``ugv_envs.prediction.EXPERT_*``), at
-tau = 0 only, on every path. The objective is the mean RMS tracking error over the paths; the grid is flat near its
-optimum (the RMS-best weights make Expert MPC nearly the Naive one), so configurations within 5% of the best mean RMS
-count as ties, broken toward the least control effort (the RMS of the applied accelerations relative to their
-limits), as a control engineer would. The grid and its results go to the JSON too.
+``--tune`` first runs the grid search from which the Expert MPC's weights (``ugv_envs.prediction.EXPERT_*``) were
+taken, at tau = 0 only, on every path. The objective is the mean RMS tracking error over the paths. The grid is flat
+near its optimum (the RMS-best weights make Expert MPC nearly the Naive one); the script reports the RMS-best weights
+and, as "chosen", the least-effort weights within 5% of it. The shipped Expert uses another point of that plateau, with
+a real heading weight (see the comment on ``EXPERT_Q``): 15% above the optimum at tau = 0 and the strongest candidate
+under mismatch, so that scores against Expert are conservative. ``--prototype`` also runs those weights' table.
+The grid and its results go to the JSON too.
 
 Run: ``python benchmarks/classic_tracking.py [--tune]`` (about a minute without ``--tune``, a few with it).
 Writes ``benchmarks/results/classic_tracking.json``.

@@ -167,8 +167,8 @@ def test_constraints_hold_on_every_plan(mode: str) -> None:
     assert active > 0  # the test exercised the input bounds
 
 
-EXPERT_MAX_LATERAL_ERROR = 0.02
-"""Documented bound (m) on |y_e| of Expert MPC on "curves" at tau = 0; measured 0.0054 m (RMS 0.0019 m)."""
+EXPERT_MAX_LATERAL_ERROR = 0.03
+"""Documented bound (m) on |y_e| of Expert MPC on "curves" at tau = 0; measured 0.018 m (RMS 0.0066 m)."""
 
 
 def test_expert_tracks_curves() -> None:

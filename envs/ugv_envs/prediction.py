@@ -34,13 +34,16 @@ VALUE_INDEX: tuple[int, ...] = (0, 1, 2, 5, 6)
 REWARDS: tuple[str, ...] = ("dense", "sparse")
 
 # Expert MPC weights, on the tracking error [x_e, y_e, psi_e, v - v_ref, omega - omega_ref] and the inputs [a, alpha].
-# Chosen by the grid search of benchmarks/classic_tracking.py --tune at tau = 0 only, over every evaluation path
-# (q_pos in {1, 5, 20}, q_psi in {0.1, 0.5, 2}, q_vel in {0.01, 0.1, 1}, r in {0.001, 0.01, 0.1}; Q_N = Q): the
-# least control effort among the weights within 5% of the best mean RMS tracking error (0.0351 m vs 0.0336 m; the
-# RMS-best weights, r = 0.001 and q_vel = 0.01, make Expert MPC nearly the Naive one).
-EXPERT_Q: tuple[float, ...] = (20.0, 20.0, 0.1, 0.1, 0.1)
-EXPERT_R: tuple[float, ...] = (0.1, 0.1)
-EXPERT_QN: tuple[float, ...] = (20.0, 20.0, 0.1, 0.1, 0.1)
+# Tuned at tau = 0 only, over every evaluation path, with the grid search of benchmarks/classic_tracking.py --tune
+# (q_pos in {1, 5, 20}, q_psi in {0.1, 0.5, 2}, q_vel in {0.01, 0.1, 1}, r in {0.001, 0.01, 0.1}; Q_N = Q). The grid is
+# flat near its optimum: the RMS-best weights (20, 0.1, 0.01, r = 0.001: 0.0336 m mean RMS) make Expert MPC nearly the
+# Naive one. From that plateau we take the weights with a real heading weight, q_pos 5, q_psi 0.5, q_vel 0.1, r 0.01
+# (0.0387 m at tau = 0, 15% above the optimum): the weights the notes' prototype used, and
+# the strongest Expert under mismatch of the grid's candidates we ran (classic_tracking.json). The learned controllers
+# are scored against this Expert, so picking the stronger one makes every score conservative.
+EXPERT_Q: tuple[float, ...] = (5.0, 5.0, 0.5, 0.1, 0.1)
+EXPERT_R: tuple[float, ...] = (0.01, 0.01)
+EXPERT_QN: tuple[float, ...] = (5.0, 5.0, 0.5, 0.1, 0.1)
 
 
 class UGVPredictionModel:

@@ -5,7 +5,12 @@ matplotlib is imported lazily (on the first frame) and draws on an off-screen Ag
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+
+# Robot as a 0.3 m x 0.2 m pointed body around the axle centre.
+_BODY = np.array([[-0.15, -0.1], [0.1, -0.1], [0.2, 0.0], [0.1, 0.1], [-0.15, 0.1]])
 
 FRAME_SIZE_PX: int = 480
 """Width and height of a frame in pixels."""
@@ -21,7 +26,8 @@ class Renderer:
         dpi = 100
         self.figure = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
         self.canvas = FigureCanvasAgg(self.figure)
-        self.ax = self.figure.add_axes((0.1, 0.08, 0.87, 0.86))
+        self.ax = self.figure.add_axes((0.1, 0.1, 0.87, 0.84))
+        self._artists: dict[str, Any] | None = None
 
     def draw(
         self,
@@ -43,36 +49,54 @@ class Renderer:
         :param preview_xy: preview positions in the map frame ``(P, 2)``
         :param trail_xy: past axle positions ``(k, 2)``
         """
-        from matplotlib.patches import Polygon
-
-        ax = self.ax
-        ax.clear()
-        ax.plot(path_xy[:nominal_points, 0], path_xy[:nominal_points, 1], "-", color="0.6", lw=2, label="reference path")
-        ax.plot(path_xy[nominal_points - 1 :, 0], path_xy[nominal_points - 1 :, 1], ":", color="0.6", lw=1.5)
-        ax.plot(path_xy[0, 0], path_xy[0, 1], "o", color="tab:green", ms=6)
-        ax.plot(path_xy[nominal_points - 1, 0], path_xy[nominal_points - 1, 1], "o", color="tab:red", ms=6)
-        if len(trail_xy) > 1:
-            ax.plot(trail_xy[:, 0], trail_xy[:, 1], "-", color="tab:blue", lw=1, alpha=0.7)
-        ax.plot(preview_xy[:, 0], preview_xy[:, 1], ".", color="tab:orange", ms=4, label="preview")
-        ax.plot(ref_pose[0], ref_pose[1], "x", color="tab:orange", ms=8, mew=2, label="reference")
-        # Robot as a 0.3 m x 0.2 m pointed body around the axle centre.
         c, s = np.cos(pose[2]), np.sin(pose[2])
-        body = np.array([[-0.15, -0.1], [0.1, -0.1], [0.2, 0.0], [0.1, 0.1], [-0.15, 0.1]])
-        world = pose[:2] + body @ np.array([[c, s], [-s, c]])
-        ax.add_patch(Polygon(world, closed=True, color="tab:blue", alpha=0.8))
-        ax.plot(control_point[0], control_point[1], "o", color="k", ms=3, label="control point")
+        world = pose[:2] + _BODY @ np.array([[c, s], [-s, c]])
+        if self._artists is None:
+            self._create_artists()
+        art = self._artists
+        assert art is not None
+        art["path"].set_data(path_xy[:nominal_points, 0], path_xy[:nominal_points, 1])
+        art["tail"].set_data(path_xy[nominal_points - 1 :, 0], path_xy[nominal_points - 1 :, 1])
+        art["start"].set_data([path_xy[0, 0]], [path_xy[0, 1]])
+        art["end"].set_data([path_xy[nominal_points - 1, 0]], [path_xy[nominal_points - 1, 1]])
+        trail = trail_xy if len(trail_xy) > 1 else np.empty((0, 2))
+        art["trail"].set_data(trail[:, 0], trail[:, 1])
+        art["preview"].set_data(preview_xy[:, 0], preview_xy[:, 1])
+        art["reference"].set_data([ref_pose[0]], [ref_pose[1]])
+        art["body"].set_xy(world)
+        art["point"].set_data([control_point[0]], [control_point[1]])
         lo = np.minimum(path_xy.min(axis=0), pose[:2]) - 0.5
         hi = np.maximum(path_xy.max(axis=0), pose[:2]) + 0.5
         centre, half = 0.5 * (lo + hi), 0.5 * float(np.max(hi - lo))
-        ax.set_xlim(centre[0] - half, centre[0] + half)
-        ax.set_ylim(centre[1] - half, centre[1] + half)
-        ax.set_aspect("equal")
-        ax.set_xlabel("x [m]")
-        ax.set_title(title, fontsize=9)
-        ax.legend(loc="upper right", fontsize=7)
+        self.ax.set_xlim(centre[0] - half, centre[0] + half)
+        self.ax.set_ylim(centre[1] - half, centre[1] + half)
+        self.ax.set_title(title, fontsize=9)
         self.canvas.draw()
         rgba = np.asarray(self.canvas.buffer_rgba())
         return np.array(rgba[..., :3], dtype=np.uint8)
+
+    def _create_artists(self) -> None:
+        # Artists are made once and only their data change per frame: clearing and re-plotting the axes cost 4x more.
+        from matplotlib.patches import Polygon
+
+        ax = self.ax
+        (path,) = ax.plot([], [], "-", color="0.6", lw=2, label="reference path")
+        (tail,) = ax.plot([], [], ":", color="0.6", lw=1.5)
+        (start,) = ax.plot([], [], "o", color="tab:green", ms=6)
+        (end,) = ax.plot([], [], "o", color="tab:red", ms=6)
+        (trail,) = ax.plot([], [], "-", color="tab:blue", lw=1, alpha=0.7)
+        (preview,) = ax.plot([], [], ".", color="tab:orange", ms=4, label="preview")
+        (reference,) = ax.plot([], [], "x", color="tab:orange", ms=8, mew=2, label="reference")
+        body = Polygon(_BODY, closed=True, color="tab:blue", alpha=0.8)
+        ax.add_patch(body)
+        (point,) = ax.plot([], [], "o", color="k", ms=3, label="control point")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+        ax.legend(loc="upper right", fontsize=7)
+        self._artists = {
+            "path": path, "tail": tail, "start": start, "end": end, "trail": trail, "preview": preview,
+            "reference": reference, "body": body, "point": point,
+        }  # fmt: skip
 
     def close(self) -> None:
         """Release the figure."""

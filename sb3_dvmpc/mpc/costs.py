@@ -39,7 +39,7 @@ import numpy as np
 
 from .interface import PredictionModel
 from .settings import VALUE_MODES, MpcSettings
-from .value import ValueSpec, casadi_value_expr, casadi_value_oracle
+from .value import ValueSpec, available_blas, casadi_value_expr, casadi_value_oracle
 
 REWARD_MODES: tuple[str, ...] = ("naive", "tdmpc")
 """Modes whose cost always contains the reward (dmpc too when ``reward_weight > 0``)."""
@@ -153,7 +153,7 @@ class CostBuilder:
     def value_oracle(self, s: ca.MX, theta: ca.MX, q: ca.MX | None) -> tuple[ca.MX, ca.MX, ca.MX | None]:
         """``V``, ``G``, ``HQ`` of input columns ``s (n_value, M)`` (see :func:`casadi_value_oracle`)."""
         assert self.value_spec is not None
-        return casadi_value_oracle(self.value_spec, s, theta, q)
+        return casadi_value_oracle(self.value_spec, s, theta, q, available_blas(self.settings.value_blas))
 
     # ---- the terms ------------------------------------------------------------------------------------------------
 

@@ -7,6 +7,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from .value import BLAS_BACKENDS
+
 MODES: tuple[str, ...] = ("naive", "expert", "tdmpc", "dmpc")
 """The objectives (see :mod:`sb3_dvmpc.mpc.costs`)."""
 VALUE_MODES: tuple[str, ...] = ("tdmpc", "dmpc")
@@ -21,12 +23,10 @@ rewrite ``c = (sqrt(c))^2``, i.e. ``g g^T / (2 max(c, value_curvature_floor))``.
 scale-consistent (it does not grow with the square of the value's magnitude)."""
 
 
-HPIPM_FAST_OPTIONS: dict[str, Any] = {
-    "hpipm": {"mode": "speed_abs", "mu0": 1.0, "res_g_max": 1e-6, "res_b_max": 1e-6, "res_d_max": 1e-6, "res_m_max": 1e-6}
-}
-"""``qp_options`` for a faster, less accurate HPIPM: on RTI QPs of the UGV it took 5-7 interior-point iterations where
-the default ("speed" mode, 1e-8 residuals) took 7-11, about half the QP time; the applied input stayed within 1e-4 of
-the exact QP solution, but ill-conditioned tail inputs can differ by 0.1 after a few SQP iterations."""
+HPIPM_FAST_OPTIONS: dict[str, Any] = {"hpipm": {"res_m_max": 1e-6}}
+"""``qp_options`` for a faster, less accurate HPIPM (merged over the default "speed_abs", mu0 = 1e-3, duality
+measure 1e-12): stopping at a duality measure of 1e-6 saved 2 of 6 interior-point iterations on RTI QPs of the UGV
+with a random value, but the applied input moved by up to 5e-3 and ill-conditioned tail inputs by 4e-2."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +63,11 @@ class MpcSettings:
     input_weight: float = 0.0
     """Optional regulariser ``input_weight * |u_k|^2`` on every stage's input in every mode, >= 0 (e.g. to anchor
     DMPC on sparse rewards)."""
+    value_blas: str = "classic"
+    """Kernel of the value network's dense matrix products inside the step, one of
+    :data:`~sb3_dvmpc.mpc.value.BLAS_BACKENDS`: ``classic`` (the BLAS CasADi was built with; the value network with
+    its Hessian-vector products at N = 20 took a third of the ``reference`` kernel's time); falls back to
+    ``reference`` with a warning where the plugin is missing."""
     rk4_substeps: int = 1
     """RK4 steps per shooting interval, >= 1."""
     warm_start_tolerance: float = 0.2
@@ -81,6 +86,8 @@ class MpcSettings:
             raise ValueError(
                 f"MpcSettings.value_curvature={self.value_curvature!r} is not allowed; allowed: {VALUE_CURVATURES}."
             )
+        if self.value_blas not in BLAS_BACKENDS:
+            raise ValueError(f"MpcSettings.value_blas={self.value_blas!r} is not allowed; allowed: {BLAS_BACKENDS}.")
         if not isinstance(self.qp_options, Mapping):
             raise ValueError(f"MpcSettings.qp_options={self.qp_options!r} must be a mapping of plugin options.")
         ints = {"horizon": 1, "sqp_iterations": 1, "cold_start_iterations": 1, "rk4_substeps": 1}

@@ -20,6 +20,7 @@ flattened row-major (torch's order) followed by its bias ``(out,)``. That is the
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -30,6 +31,9 @@ from torch import nn
 
 ACTIVATIONS: tuple[str, ...] = ("tanh", "softplus")
 OUTPUTS: tuple[str, ...] = ("nonpositive", "linear")
+BLAS_BACKENDS: tuple[str, ...] = ("reference", "classic", "blasfeo")
+"""CasADi's kernels for dense numeric matrix products (``ca.mtimes(x, y, blas)``): ``reference`` is its triple loop,
+``classic`` the BLAS it was built with (OpenBLAS in the PyPI wheels), ``blasfeo`` BLASFEO."""
 
 
 @dataclass(frozen=True)
@@ -186,8 +190,18 @@ def _out_derivs(spec: ValueSpec, z: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
     return c * z, c * ca.DM.ones(z.shape), ca.DM.zeros(z.shape)
 
 
+def available_blas(blas: str) -> str:
+    """``blas`` if this CasADi build can load it, else ``"reference"`` (with a warning); ValueError if unknown."""
+    if blas not in BLAS_BACKENDS:
+        raise ValueError(f"blas={blas!r} is not allowed; allowed: {BLAS_BACKENDS}.")
+    if blas != "reference" and not ca.has_blas(blas):
+        warnings.warn(f"CasADi has no {blas!r} BLAS plugin here; the value network uses the reference kernel.", stacklevel=2)
+        return "reference"
+    return blas
+
+
 def casadi_value_oracle(
-    spec: ValueSpec, s: ca.MX, theta: ca.MX, direction: ca.MX | None = None
+    spec: ValueSpec, s: ca.MX, theta: ca.MX, direction: ca.MX | None = None, blas: str = "reference"
 ) -> tuple[ca.MX, ca.MX, ca.MX | None]:
     """Value, gradient and (optionally) Hessian-vector product of ``M`` input columns, as matrix products.
 
@@ -199,14 +213,24 @@ def casadi_value_oracle(
     :param s: inputs ``(n_in, M)``
     :param theta: weights ``(n_params,)``
     :param direction: directions ``q (n_in, M)`` for the Hessian-vector products, or None
+    :param blas: kernel of the dense products, one of ``BLAS_BACKENDS`` (assumed available, see
+        :func:`available_blas`); with 21 columns of 64 (DMPC at N = 20) ``classic`` was 3.5x faster than
+        ``reference`` on a 2-core VM, and ``blasfeo`` (built for a generic target) only 1.2x
     :return: ``V (1, M)``, ``G = dV/ds (n_in, M)``, ``HQ = d^2V/ds^2 q (n_in, M)`` or None
     """
     inv_scale = ca.DM(1.0 / spec.scale)
     m = s.shape[1]
-    weights, biases = [], []
+
+    def mtimes(a: ca.MX, b: ca.MX) -> ca.MX:
+        return ca.mtimes(a, b) if blas == "reference" else ca.mtimes(a, b, blas)
+
+    weights, weights_t, biases = [], [], []
     offset = 0
     for n_in, n_out in spec.layer_sizes:
-        weights.append(ca.reshape(theta[offset : offset + n_in * n_out], n_in, n_out).T)
+        # torch's row-major W (out, in) read column-major is W^T (in, out): the backward pass uses it as it is.
+        w_t = ca.reshape(theta[offset : offset + n_in * n_out], n_in, n_out)
+        weights_t.append(w_t)
+        weights.append(w_t.T)
         offset += n_in * n_out
         biases.append(theta[offset : offset + n_out])
         offset += n_out
@@ -217,31 +241,31 @@ def casadi_value_oracle(
     for w, b in zip(weights[:-1], biases[:-1], strict=True):
         if hvp:
             # One product for the primal and the tangent columns.
-            both = ca.mtimes(w, ca.horzcat(h, h_dot))
+            both = mtimes(w, ca.horzcat(h, h_dot))
             a, a_dot = both[:, :m] + ca.repmat(b, 1, m), both[:, m:]
         else:
-            a, a_dot = ca.mtimes(w, h) + ca.repmat(b, 1, m), None
+            a, a_dot = mtimes(w, h) + ca.repmat(b, 1, m), None
         h, d1, d2 = _act_derivs(spec, a)
         d1s.append(d1)
         d2s.append(d2)
         if hvp:
             a_dots.append(a_dot)
             h_dot = d1 * a_dot
-    w_out, b_out = weights[-1], biases[-1]
-    z = ca.mtimes(w_out, h) + ca.repmat(b_out, 1, m)
+    w_out, w_out_t, b_out = weights[-1], weights_t[-1], biases[-1]
+    z = mtimes(w_out, h) + ca.repmat(b_out, 1, m)
     v, dv, d2v = _out_derivs(spec, z)
     # Backward: grad wrt the layer output, then through the activations; tangents alongside.
-    g = ca.mtimes(w_out.T, dv)  # (width, M)
-    g_dot = ca.mtimes(w_out.T, d2v * ca.mtimes(w_out, h_dot)) if hvp else None
+    g = mtimes(w_out_t, dv)  # (width, M)
+    g_dot = mtimes(w_out_t, d2v * mtimes(w_out, h_dot)) if hvp else None
     for i in range(len(weights) - 2, -1, -1):
         delta = g * d1s[i]
         delta_dot = g_dot * d1s[i] + g * d2s[i] * a_dots[i] if hvp else None
-        w = weights[i]
+        w_t = weights_t[i]
         if hvp:
-            both = ca.mtimes(w.T, ca.horzcat(delta, delta_dot))
+            both = mtimes(w_t, ca.horzcat(delta, delta_dot))
             g, g_dot = both[:, :m], both[:, m:]
         else:
-            g = ca.mtimes(w.T, delta)
+            g = mtimes(w_t, delta)
     grad = g * ca.repmat(inv_scale, 1, m)
     hq = g_dot * ca.repmat(inv_scale, 1, m) if hvp else None
     return v, grad, hq

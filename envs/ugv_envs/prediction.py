@@ -216,12 +216,13 @@ class UGVPredictionModel:
         """
         if len(obs_prev) != self.obs_dim or len(obs_next) != self.obs_dim:
             raise ValueError(f"observations must have length {self.obs_dim} (preview_steps={self.preview_steps}).")
-        dx, dy, dpsi = float(obs_prev[PREVIEW_START]), float(obs_prev[PREVIEW_START + 1]), float(obs_prev[PREVIEW_START + 2])
+        dx, dy, dpsi = obs_prev[PREVIEW_START : PREVIEW_START + 3].tolist()
         x = np.array(x, dtype=float, copy=True)
         c, s = math.cos(dpsi), math.sin(dpsi)
-        px, py = x[..., 0] - dx, x[..., 1] - dy
-        x[..., 0] = c * px + s * py
-        x[..., 1] = -s * px + c * py
+        # Row vectors [x - dx, y - dy] times [[c, -s], [s, c]] give [c px + s py, -s px + c py]: one product and one
+        # sum for every state (this runs every control step, where numpy's per-call overhead dominates).
+        affine = np.array(((c, -s), (s, c), (-(c * dx + s * dy), s * dx - c * dy)))
+        x[..., :2] = x[..., :2] @ affine[:2] + affine[2]
         first = float(x[0, 2] if x.ndim == 2 else x[2]) - dpsi
         x[..., 2] -= dpsi + 2 * math.pi * round((first - float(obs_next[2])) / (2 * math.pi))
         return x

@@ -64,10 +64,13 @@ class MpcResult:
 
 _QP_DEFAULTS: dict[str, dict[str, Any]] = {
     # Finite "infinity": HPIPM misbehaves with CasADi's 1e8 default (max-iteration failures).
-    # "speed": agrees with the active-set solvers to ~1e-3 on the ill-conditioned tail inputs, where "speed_abs"
-    # differed by 3e-2 (see HPIPM_FAST_OPTIONS for the faster setting); our own violation check still rejects an
-    # inaccurate step.
-    "hpipm": {"inf": 1e4, "hpipm": {"mode": "speed", "iter_max": 100}},
+    # "speed_abs" (no residuals computed, stops on the duality measure) with that measure at 1e-12 and a small
+    # initial barrier mu0 = 1e-3: on closed-loop RTI QPs of the UGV (random 2x64 value, N = 20) it took 5-6
+    # interior-point iterations of about 45 us where "speed" (relative residuals 1e-8, HPIPM's mu0) took 8-9 of
+    # about 65 us, and it was closer to a 1e-10 "robust" solve (1e-5 vs 1e-4 on the tail inputs, 1e-7 on the applied
+    # one). "speed_abs" at its default 1e-8 measure differed by 3e-2 on the ill-conditioned tail inputs. Our own
+    # violation check still rejects an inaccurate step.
+    "hpipm": {"inf": 1e4, "hpipm": {"mode": "speed_abs", "mu0": 1e-3, "res_m_max": 1e-12, "iter_max": 100}},
     # Without enableEqualities qpOASES is 7-10x slower on the gap equalities.
     "qpoases": {"enableEqualities": True, "printLevel": "none", "sparse": True, "schur": False},
     "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10000, "polish": True}},
@@ -75,6 +78,12 @@ _QP_DEFAULTS: dict[str, dict[str, Any]] = {
     "proxqp": {"proxqp": {"eps_abs": 1e-8, "max_iter": 10000}},
     "daqp": {},
 }
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    # A dot product is finite only if every entry is (NaN and inf propagate; overflow falls back to the exact test):
+    # several times cheaper than np.isfinite(a).all() on these small arrays, and it runs every step.
+    return math.isfinite(a.dot(a)) or bool(np.isfinite(a).all())
 
 
 def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
@@ -103,20 +112,30 @@ class _Buffered:
 
 
 class _StepFunction:
-    """The fused SQP iteration of one mode, with numpy arrays bound to its buffer."""
+    """The fused SQP iteration of one mode, with numpy arrays bound to its buffer.
+
+    The plan lives in a padded ``(N+1, nx+nu)`` array ``z`` (row k is ``[x_k u_k]``, row N's input part unused): its
+    first ``nw`` entries are the contiguous ``w`` the function reads, and ``xs``/``us`` are views of its states and
+    inputs, so the warm start is shifted and the result read without reshuffling.
+    """
 
     _FEAS_TOL: float = 1e-5
 
-    def __init__(self, fn: ca.Function) -> None:
+    def __init__(self, fn: ca.Function, n: int, nx: int, nu: int) -> None:
         self.fn = fn
         self._buf, self._eval = fn.buffer()
-        self.w, self.x0, self.ref, self.theta = (np.zeros(fn.nnz_in(i)) for i in range(4))
+        self.z = np.zeros((n + 1, nx + nu))
+        self.w = self.z.reshape(-1)[: n * (nx + nu) + nx]  # a view: z is C-contiguous
+        self.xs = self.z[:, :nx]  # (N+1, nx) view
+        self.us = self.z[:n, nx:]  # (N, nu) view
+        self.x0, self.ref, self.theta = (np.zeros(fn.nnz_in(i)) for i in range(1, 4))
         for i, a in enumerate((self.w, self.x0, self.ref, self.theta)):
             self._buf.set_arg(i, memoryview(a))
         self.outs = {name: np.zeros(fn.nnz_out(name)) for name in fn.name_out()}
         for i, name in enumerate(fn.name_out()):
             self._buf.set_res(i, memoryview(self.outs[name]))
         self.w_next, self.cost, self.violation = self.outs["w_next"], self.outs["cost"], self.outs["violation"]
+        self.x_tail = self.outs["x_tail"]
 
     def iterate(self) -> str:
         """One SQP iteration in place (``w <- w + dw``); returns ``"solved"`` or the failure."""
@@ -127,7 +146,7 @@ class _StepFunction:
         if self._buf.ret() != 0:
             return "qp_failed"
         w_next = self.w_next
-        if not math.isfinite(w_next.sum() + self.cost[0]):
+        if not (math.isfinite(self.cost[0]) and _all_finite(w_next) and _all_finite(self.x_tail)):
             return "non_finite"
         # Several plugins report success while failing: check the step's feasibility ourselves.
         if self.violation[0] > self._FEAS_TOL:
@@ -138,8 +157,8 @@ class _StepFunction:
 
 @dataclass
 class _WarmStart:
-    x: np.ndarray  # (N+1, nx)
-    u: np.ndarray  # (N, nu)
+    z: np.ndarray  # (N+1, nx+nu) the plan in _StepFunction.z's layout
+    x_tail: np.ndarray  # (nx,) F(x_N, u_{N-1}): the shifted plan's appended state
     obs: np.ndarray  # the observation the plan was made for
 
 
@@ -298,7 +317,8 @@ class MpcSolver:
         opts.update({"error_on_fail": False, "print_time": False})
         if s.qp_solver == "hpipm":
             m, n = self._model, self.horizon
-            opts.update({"N": n, "nx": [m.nx] * (n + 1), "nu": [m.nu] * n + [0], "ng": [0] * (n + 1)})
+            # Stage 0 has no state variables: the step function eliminates dx0 = 0.
+            opts.update({"N": n, "nx": [0] + [m.nx] * n, "nu": [m.nu] * n + [0], "ng": [0] * (n + 1)})
         return opts
 
     def build_qp_data_function(self, mode: str | None = None) -> ca.Function:
@@ -307,6 +327,11 @@ class MpcSolver:
         ``Function([w, x0, ref, theta], [h, g, a, gap, lbx, ubx, cost])``: the QP in the step ``dw`` is
         ``min 1/2 dw' h dw + g' dw`` s.t. ``a dw = -gap`` and ``lbx <= dw <= ubx``; ``cost`` is the objective at ``w``.
         """
+        return self._qp_data(mode, eliminate_x0=False)
+
+    def _qp_data(self, mode: str | None, eliminate_x0: bool) -> ca.Function:
+        """The QP data function; with ``eliminate_x0`` the linearisation point's first state is the input ``x0``
+        and the QP is in ``dw[nx:]`` only (the step function's form, see :meth:`build_step_function`)."""
         m = self._model
         settings = self._settings if mode is None else replace(self._settings, mode=mode)
         n, nx, nu, nr, nv = settings.horizon, m.nx, m.nu, m.nr, m.n_value
@@ -316,14 +341,16 @@ class MpcSolver:
         gamma = settings.gamma
         dmpc = settings.mode == "dmpc"
         n_cols = (n + 1 if dmpc else 1) if costs.uses_value else 0
+        first = nx if eliminate_x0 else 0  # the first QP variable
 
         # Scalar (SX) code: the linearisation of everything but the value network, and the QP's assembly.
         w_s = ca.SX.sym("w", nw)
         x0_s = ca.SX.sym("x0", nx)
         ref_s = ca.SX.sym("ref", nr, n + 1)
         v_s, g_s, hq_s = ca.SX.sym("V", 1, n_cols), ca.SX.sym("G", nv, n_cols), ca.SX.sym("HQ", nv, n_cols)
-        xs = [w_s[k * nz : k * nz + nx] for k in range(n)] + [w_s[n * nz :]]
-        us = [w_s[k * nz + nx : (k + 1) * nz] for k in range(n)]
+        w_lin = ca.vertcat(x0_s, w_s[nx:]) if eliminate_x0 else w_s  # the linearisation point
+        xs = [w_lin[k * nz : k * nz + nx] for k in range(n)] + [w_lin[n * nz :]]
+        us = [w_lin[k * nz + nx : (k + 1) * nz] for k in range(n)]
         refs = [ref_s[:, k] for k in range(n + 1)]
 
         f_d = self._discrete_dynamics()
@@ -348,23 +375,29 @@ class MpcSolver:
                 if costs.uses_value:
                     cv, gv, hv = costs.value_terminal_function()(xs[n], refs[n], gamma**n, v_s[:, -1], g_s[:, -1])
                     c, g, h = c + cv, g + gv, h + hv
+            if k == 0 and eliminate_x0:
+                # x0 is fixed: only the input block of stage 0 is a QP variable.
+                g, h = g[nx:], h[nx:, nx:]
             cost += c
             g_blocks.append(g)
             h_blocks.append(h)
-        hess = ca.diagcat(*h_blocks) + settings.mu * ca.SX.eye(nw)
+        hess = ca.diagcat(*h_blocks) + settings.mu * ca.SX.eye(nw - first)
         grad = ca.vertcat(*g_blocks)
         # Gap rows A_k dx_k + B_k du_k - dx_{k+1} = -(F(x_k, u_k) - x_{k+1}), in HPIPM's block layout.
         rows = []
         for k in range(n):
-            blocks = [ca.SX(nx, nz) for _ in range(n)] + [ca.SX(nx, nx)]
-            blocks[k] = gap_rows[k]
+            blocks = [ca.SX(nx, nz - first)] + [ca.SX(nx, nz) for _ in range(n - 1)] + [ca.SX(nx, nx)]
+            blocks[k] = gap_rows[k][:, first:] if k == 0 else gap_rows[k]  # dx0 = 0 if eliminated
             blocks[k + 1] = ca.horzcat(-ca.SX.eye(nx), ca.SX(nx, nu)) if k + 1 < n else -ca.SX.eye(nx)
             rows.append(ca.horzcat(*blocks))
         a_qp = ca.vertcat(*rows)
         gap = ca.vertcat(*gaps)
         lb, ub = self._variable_bounds()
-        lbx = ca.vertcat(x0_s - w_s[:nx], ca.DM(lb[nx:]) - w_s[nx:])
-        ubx = ca.vertcat(x0_s - w_s[:nx], ca.DM(ub[nx:]) - w_s[nx:])
+        if eliminate_x0:
+            lbx, ubx = ca.DM(lb[nx:]) - w_s[nx:], ca.DM(ub[nx:]) - w_s[nx:]
+        else:
+            lbx = ca.vertcat(x0_s - w_s[:nx], ca.DM(lb[nx:]) - w_s[nx:])
+            ubx = ca.vertcat(x0_s - w_s[:nx], ca.DM(ub[nx:]) - w_s[nx:])
         post = ca.Function("sqp_qp_data", [w_s, x0_s, ref_s, v_s, g_s, hq_s], [hess, grad, a_qp, gap, lbx, ubx, cost])
 
         # Matrix (MX) code: the value network over all its query points at once, then the QP solver.
@@ -381,8 +414,8 @@ class MpcSolver:
                 q_cols = ca.horzcat(*[c[1] for c in cols], ca.SX.zeros(nv, 1))
             else:
                 s_cols, q_cols = m.value_input(xs[n], refs[n]), ca.SX.zeros(nv, 0)
-            pre = ca.Function("value_points", [w_s, ref_s], [s_cols, q_cols])
-            s_m, q_m = pre(w, ref)
+            pre = ca.Function("value_points", [w_s, x0_s, ref_s], [s_cols, q_cols])
+            s_m, q_m = pre(w, x0, ref)
             v_m, g_m, hq_m = costs.value_oracle(s_m, theta, q_m if dmpc else None)
             if hq_m is None:
                 hq_m = ca.MX.zeros(nv, n_cols)
@@ -394,14 +427,19 @@ class MpcSolver:
     def build_step_function(self, mode: str | None = None) -> ca.Function:
         """The fused SQP iteration of ``mode`` (default: the current one).
 
-        ``Function([w, x0, ref, theta], [w_next, cost, violation, lam_a, lam_x])``: ``w`` is the interleaved primal
-        ``[x0 u0 ... xN]``, ``ref`` the references ``(nr, N+1)``; ``w_next = w + dw`` with ``dw`` the Gauss-Newton
-        QP's solution, ``cost`` the objective at ``w``, ``violation`` the QP step's largest constraint violation
-        (checked by the caller, since several plugins report success while failing). The multipliers are outputs
-        because CasADi's HPIPM interface writes them unconditionally (an unused output crashed it).
+        ``Function([w, x0, ref, theta], [w_next, cost, violation, x_tail, lam_a, lam_x])``: ``w`` is the interleaved
+        primal ``[x0 u0 ... xN]``, ``ref`` the references ``(nr, N+1)``. The QP is the Gauss-Newton QP of
+        :meth:`build_qp_data_function` linearised at ``w`` with its first state replaced by ``x0``, with ``dx0 = 0``
+        eliminated: HPIPM then has no zero-width bounds on stage 0, which took it about one interior-point iteration
+        more. ``w_next = [x0; w[nx:] + dw]``, ``cost`` is the objective at the linearisation point, ``violation`` the
+        QP step's largest constraint violation (checked by the caller, since several plugins report success while
+        failing), ``x_tail = F(x_N, u_{N-1})`` at ``w_next`` (the next warm start's appended stage). The multipliers
+        are outputs because CasADi's HPIPM interface writes them unconditionally (an unused output crashed it).
         """
         settings = self._settings if mode is None else replace(self._settings, mode=mode)
-        data = self.build_qp_data_function(settings.mode)
+        m = self._model
+        nx, nu = m.nx, m.nu
+        data = self._qp_data(settings.mode, eliminate_x0=True)
         w, x0, ref, theta = (ca.MX.sym(data.name_in(i), data.sparsity_in(i)) for i in range(4))
         hess, grad, a_qp, gaps, lbx, ubx, cost = data(w, x0, ref, theta)
         qp = ca.conic("qp", settings.qp_solver, {"h": hess.sparsity(), "a": a_qp.sparsity()}, self._qp_options())
@@ -410,19 +448,22 @@ class MpcSolver:
         violation = ca.mmax(
             ca.vertcat(ca.fabs(ca.mtimes(a_qp, dw) + gaps) / (1 + ca.mmax(ca.fabs(gaps))), lbx - dw, dw - ubx, 0)
         )
+        w_next = ca.vertcat(x0, w[nx:] + dw)
+        nw = w.shape[0]
+        x_tail = self._discrete_dynamics()(w_next[nw - nx :], w_next[nw - nx - nu : nw - nx])
         return ca.Function(
             f"sqp_step_{settings.mode}",
             [w, x0, ref, theta],
-            [w + dw, cost, violation, sol["lam_a"], sol["lam_x"]],
+            [w_next, cost, violation, x_tail, sol["lam_a"], sol["lam_x"]],
             ["w", "x0", "ref", "theta"],
-            ["w_next", "cost", "violation", "lam_a", "lam_x"],
+            ["w_next", "cost", "violation", "x_tail", "lam_a", "lam_x"],
         )
 
     def _step_function(self) -> _StepFunction:
         mode = self._settings.mode
         fn = self._steps.get(mode)
         if fn is None:
-            fn = _StepFunction(self.build_step_function(mode))
+            fn = _StepFunction(self.build_step_function(mode), self.horizon, self._model.nx, self._model.nu)
             np.copyto(fn.theta, self._theta)
             self._steps[mode] = fn
         return fn
@@ -430,15 +471,13 @@ class MpcSolver:
     def _aux_function(self, name: str) -> _Buffered:
         fn = self._aux.get(name)
         if fn is None:
+            if name != "rollout":
+                raise KeyError(name)
             m, n = self._model, self.horizon
             f_d = self._discrete_dynamics()
             x0 = ca.MX.sym("x0", m.nx)
-            if name == "rollout":
-                us = ca.MX.sym("u", m.nu, n)
-                fn = _Buffered(ca.Function("rollout", [x0, us], [ca.horzcat(x0, f_d.mapaccum(n)(x0, us))]))
-            else:
-                u = ca.MX.sym("u", m.nu)
-                fn = _Buffered(ca.Function("one_step", [x0, u], [f_d(x0, u)]))
+            us = ca.MX.sym("u", m.nu, n)
+            fn = _Buffered(ca.Function("rollout", [x0, us], [ca.horzcat(x0, f_d.mapaccum(n)(x0, us))]))
             self._aux[name] = fn
         return fn
 
@@ -452,17 +491,15 @@ class MpcSolver:
         roll()
         return roll.outs[0].reshape(n + 1, m.nx).copy(), np.zeros((n, m.nu))
 
-    def _shifted_plan(self, warm: _WarmStart, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        n = self.horizon
-        one = self._aux_function("one_step")
-        # The appended last stage: the old terminal state driven one step by the last planned input.
-        one.args[0][:] = warm.x[n]
-        one.args[1][:] = warm.u[n - 1]
-        one()
-        xs = np.vstack([warm.x[1:], one.outs[0]])
-        xs = np.asarray(self._model.shift_state(xs, warm.obs, obs), dtype=float)
-        us = np.vstack([warm.u[1:], warm.u[n - 1 :]])
-        return xs, us
+    def _shift_into(self, fn: _StepFunction, warm: _WarmStart, obs: np.ndarray) -> None:
+        """Write the previous plan, shifted by one stage into the new frame, into ``fn``'s plan."""
+        n, nx = self.horizon, self._model.nx
+        z, zp = fn.z, warm.z
+        z[: n - 1] = zp[1:n]
+        z[n - 1, :nx] = zp[n, :nx]
+        z[n - 1, nx:] = zp[n - 1, nx:]  # the last input repeated
+        z[n, :nx] = warm.x_tail
+        fn.xs[:] = self._model.shift_state(fn.xs, warm.obs, obs)
 
     def step(self, obs: np.ndarray, env_index: int = 0, episode_start: bool = False) -> MpcResult:
         """Plan from one observation ``(obs_dim,)`` and return the action and the plan.
@@ -474,10 +511,9 @@ class MpcSolver:
         """
         t_start = time.perf_counter()
         obs = np.asarray(obs, dtype=float)
-        if not np.all(np.isfinite(obs)):
+        if not _all_finite(obs):
             raise ValueError(f"observation contains non-finite values: {obs}")
         m, n, s = self._model, self.horizon, self._settings
-        nx, nu = m.nx, m.nu
         x0, ref = m.split_observation(obs, n)
         x0 = np.asarray(x0, dtype=float)
         fn = self._step_function()
@@ -485,20 +521,17 @@ class MpcSolver:
         if episode_start:
             self._warm.pop(env_index, None)
         warm = self._warm.get(env_index)
-        guess = None
+        warm_started = False
         if warm is not None:
-            xs, us = self._shifted_plan(warm, obs)
-            if np.max(np.abs(xs[0] - x0)) <= s.warm_start_tolerance:
-                guess = (xs, us)
-        warm_started = guess is not None
-        if guess is None:
-            guess = self._cold_plan(x0)
-        xs, us = guess
-        xs[0] = x0
-
-        nzn = n * (nx + nu)
-        fn.w[:nzn] = np.hstack([xs[:n], us]).ravel()
-        fn.w[nzn:] = xs[n]
+            self._shift_into(fn, warm, obs)
+            # Python scalars: numpy's per-call overhead dominates on 5 numbers.
+            warm_started = max(map(abs, (fn.xs[0] - x0).tolist())) <= s.warm_start_tolerance
+        if not warm_started:
+            xs, us = self._cold_plan(x0)
+            fn.xs[:] = xs
+            fn.us[:] = us
+        fn.xs[0] = x0
+        guess = fn.z.copy() if warm_started else None  # the fallback plan
         fn.x0[:] = x0
         fn.ref[:] = ref.ravel()  # (N+1, nr) row-major = CasADi's (nr, N+1) column-major
 
@@ -510,12 +543,10 @@ class MpcSolver:
                 break
         if status == "solved":
             cost = float(fn.cost[0])
-            zz = fn.w[:nzn].reshape(n, nx + nu)
-            x_plan = np.vstack([zz[:, :nx], fn.w[None, nzn:]])
-            u_plan = zz[:, nx:].copy()
+            x_plan, u_plan = fn.xs.copy(), fn.us.copy()
             action = np.asarray(m.action_from_plan(x0, u_plan[0]), dtype=float)
-            if np.all(np.isfinite(action)):
-                self._warm[env_index] = _WarmStart(x_plan, u_plan, obs.copy())
+            if _all_finite(action):
+                self._warm[env_index] = _WarmStart(fn.z.copy(), fn.x_tail.copy(), obs.copy())
                 return MpcResult(
                     action, status, True, time.perf_counter() - t_start, iterations, x_plan, u_plan, cost, warm_started
                 )
@@ -525,12 +556,13 @@ class MpcSolver:
         self.n_failures += 1
         self._warm.pop(env_index, None)
         action = None
-        if warm_started:
+        if guess is not None:
+            xs, us = guess[:, : m.nx].copy(), guess[:n, m.nx :].copy()
             action = np.asarray(m.action_from_plan(x0, us[0]), dtype=float)
         if action is None or not np.all(np.isfinite(action)):
             action = np.asarray(m.safe_action(x0), dtype=float)
             xs, us = self._cold_plan(x0)
             if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(us))):
                 # Even the model's rollout is not finite: report a plan that holds the initial state.
-                xs, us = np.tile(x0, (n + 1, 1)), np.zeros((n, nu))
+                xs, us = np.tile(x0, (n + 1, 1)), np.zeros((n, m.nu))
         return MpcResult(action, status, False, time.perf_counter() - t_start, iterations, xs, us, math.nan, warm_started)

@@ -1,11 +1,19 @@
 """Speed of the RTI-SQP MPC step, per mode, QP solver and horizon, against ipopt solving the same OCP to convergence.
 
 Every row is a closed loop on the "curves" path at tau = 0 (an ideal turn response), 250 control steps (episodes are
-restarted if they end early: with a random value the value modes may leave the track). The value is a 2x64 tanh MLP
-with fixed-seed random weights. The time is that of the whole ``MpcSolver.step`` call, Python included (wall clock;
-the CPU time of the calling thread is given too, since the machine may be shared). Columns: QP solver, mode, horizon
-N, SQP iterations per warm step, median and p95 step ms, CPU median ms, mean SQP iterations, failures, tracking RMS
-(m) and the steps run.
+restarted if they end early: with a random value the value modes may leave the track). The value is a 2x64 tanh MLP,
+in two versions (column "value"):
+
+* ``random``: fixed-seed random weights (the worst case for the QP: its gradient drives the tail of the plan into
+  the velocity and acceleration bounds, so the interior point needs 5-7 iterations);
+* ``fitted``: the same architecture fitted (MSE, Adam) to the discounted dense-reward return of Expert MPC from
+  spread starts on random paths: a smooth value of the kind training produces, with its maximum near the
+  reference (built in a few seconds at the start of the run, fixed seeds).
+
+The time is that of the whole ``MpcSolver.step`` call, Python included (wall clock; the CPU time of the calling
+thread is given too, since the machine may be shared and wall-clock p95 then measures preemption). Columns: QP
+solver, mode, value, horizon N, SQP iterations per warm step, median and p95 step ms (wall), CPU median and p95 ms,
+mean SQP iterations, failures, tracking RMS (m) and the steps run.
 
 "hpipm (fast)" rows use ``HPIPM_FAST_OPTIONS`` (looser interior-point tolerances).
 
@@ -39,8 +47,66 @@ RESULTS = Path(__file__).resolve().parent / "results" / "mpc_speed.json"
 MODES = ("naive", "expert", "tdmpc", "dmpc")
 
 
-def value_weights(model: UGVPredictionModel, seed: int = 0) -> tuple[ValueSpec, np.ndarray]:
-    spec = ValueSpec(model.n_value, (64, 64), input_scale=model.value_input_scale)
+_FITTED: dict[str, np.ndarray] = {}
+
+
+def value_spec(model: UGVPredictionModel) -> ValueSpec:
+    return ValueSpec(model.n_value, (64, 64), input_scale=model.value_input_scale)
+
+
+def fitted_value(model: UGVPredictionModel, seed: int = 0, episodes: int = 40, steps: int = 120) -> np.ndarray:
+    """Weights fitted to Expert MPC's discounted dense-reward return from spread starts (cached per run)."""
+    if "weights" in _FITTED:
+        return _FITTED["weights"]
+    gamma = MpcSettings().gamma
+    env = gym.make("ugv_envs:UGV/PathTracking-v0", path="random", turn_time_constant=0.0, preview_steps=20)
+    expert = MpcSolver(env.unwrapped.prediction_model(), MpcSettings(mode="expert"))
+    inputs, targets = [], []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        states, rewards, terminated = [], [], False
+        for k in range(steps):
+            states.append(model.value_input_from_obs(obs))
+            obs, reward, terminated, truncated, _ = env.step(expert.step(obs, episode_start=k == 0).action)
+            rewards.append(float(reward))
+            if terminated or truncated:
+                break
+        returns = np.zeros(len(rewards))
+        acc = 0.0
+        for k in range(len(rewards) - 1, -1, -1):
+            acc = rewards[k] + gamma * acc
+            returns[k] = acc
+        # Without a termination the last 50 returns miss more than gamma^50 = 36% of their tail: drop them.
+        keep = len(rewards) if terminated else max(len(rewards) - 50, 0)
+        inputs += states[:keep]
+        targets += returns[:keep].tolist()
+    torch.manual_seed(seed)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny full-batch steps: on a shared 2-core machine two threads were 25x slower
+    net = ValueNet(value_spec(model)).double()
+    x = torch.as_tensor(np.array(inputs), dtype=torch.float64)
+    y = torch.as_tensor(np.array(targets), dtype=torch.float64)
+    optimiser = torch.optim.Adam(net.parameters(), lr=3e-3)
+    for _ in range(1000):
+        optimiser.zero_grad()
+        loss = torch.mean((net(x) - y) ** 2)
+        loss.backward()
+        optimiser.step()
+    torch.set_num_threads(threads)
+    _FITTED["weights"] = flat_parameters(net)
+    _FITTED["fit"] = {
+        "samples": len(targets),
+        "mse": float(loss.detach()),
+        "target_mean": float(y.mean()),
+        "target_min": float(y.min()),
+    }
+    return _FITTED["weights"]
+
+
+def value_weights(model: UGVPredictionModel, value: str = "random", seed: int = 0) -> tuple[ValueSpec, np.ndarray]:
+    spec = value_spec(model)
+    if value == "fitted":
+        return spec, fitted_value(model, seed)
     torch.manual_seed(seed)
     return spec, flat_parameters(ValueNet(spec).double())
 
@@ -70,6 +136,7 @@ def closed_loop(solve: Any, n: int, steps: int) -> dict[str, Any]:
         "median_ms": float(np.median(wall) * 1e3),
         "p95_ms": float(np.percentile(wall, 95) * 1e3),
         "cpu_median_ms": float(np.median(cpu) * 1e3),
+        "cpu_p95_ms": float(np.percentile(cpu, 95) * 1e3),
         "sqp_iterations": float(np.mean(iters)),
         "failures": int(failures),
         "tracking_rms": float(np.sqrt(np.mean(np.square(errors)))),
@@ -77,9 +144,11 @@ def closed_loop(solve: Any, n: int, steps: int) -> dict[str, Any]:
     }
 
 
-def rti_row(mode: str, qp_solver: str, n: int, iterations: int, steps: int, fast: bool = False) -> dict[str, Any]:
+def rti_row(
+    mode: str, qp_solver: str, n: int, iterations: int, steps: int, fast: bool = False, value: str = "random"
+) -> dict[str, Any]:
     model = _env(n).unwrapped.prediction_model()
-    spec, theta = value_weights(model)
+    spec, theta = value_weights(model, value)
     settings = MpcSettings(mode=mode, qp_solver=qp_solver, horizon=n, sqp_iterations=iterations)
     if fast:
         settings = MpcSettings(
@@ -95,7 +164,8 @@ def rti_row(mode: str, qp_solver: str, n: int, iterations: int, steps: int, fast
     solve(_env(n).reset(seed=0)[0], True)  # build outside the timing
     row = closed_loop(solve, n, steps)
     label = f"{qp_solver} (fast)" if fast else qp_solver
-    return {"solver": label, "mode": mode, "N": n, "iterations_per_step": iterations, **row}
+    value = value if mode in ("tdmpc", "dmpc") else "-"
+    return {"solver": label, "mode": mode, "value": value, "N": n, "iterations_per_step": iterations, **row}
 
 
 class IpoptMpc:
@@ -162,7 +232,8 @@ def ipopt_row(mode: str, n: int, steps: int) -> dict[str, Any]:
     spec, theta = value_weights(model)
     mpc = IpoptMpc(model, mode, n, spec, theta)
     row = closed_loop(mpc, n, steps)
-    return {"solver": "ipopt (converged)", "mode": mode, "N": n, "iterations_per_step": None, **row}
+    value = "random" if mode in ("tdmpc", "dmpc") else "-"
+    return {"solver": "ipopt (converged)", "mode": mode, "value": value, "N": n, "iterations_per_step": None, **row}
 
 
 def machine_reference() -> float:
@@ -193,8 +264,8 @@ def main() -> None:
     }
     rows = []
     header = (
-        f"{'solver':18s} {'mode':7s} {'N':>3s} {'it':>3s} {'median':>8s} {'p95':>8s} {'cpu':>8s} "
-        f"{'SQP it':>6s} {'fail':>4s} {'RMS m':>7s}"
+        f"{'solver':18s} {'mode':7s} {'value':7s} {'N':>3s} {'it':>3s} {'median':>8s} {'p95':>8s} {'cpu':>8s} "
+        f"{'cpu p95':>8s} {'SQP it':>6s} {'fail':>4s} {'RMS m':>7s}"
     )
     print(header)
 
@@ -202,8 +273,9 @@ def main() -> None:
         rows.append(row)
         it = "-" if row["iterations_per_step"] is None else str(row["iterations_per_step"])
         print(
-            f"{row['solver']:18s} {row['mode']:7s} {row['N']:3d} {it:>3s} {row['median_ms']:8.3f} {row['p95_ms']:8.3f} "
-            f"{row['cpu_median_ms']:8.3f} {row['sqp_iterations']:6.2f} {row['failures']:4d} {row['tracking_rms']:7.4f}",
+            f"{row['solver']:18s} {row['mode']:7s} {row['value']:7s} {row['N']:3d} {it:>3s} {row['median_ms']:8.3f} "
+            f"{row['p95_ms']:8.3f} {row['cpu_median_ms']:8.3f} {row['cpu_p95_ms']:8.3f} {row['sqp_iterations']:6.2f} "
+            f"{row['failures']:4d} {row['tracking_rms']:7.4f}",
             flush=True,
         )
 
@@ -217,24 +289,48 @@ def main() -> None:
             show(rti_row(mode, "hpipm", 20, iterations, steps))
         show(rti_row(mode, "hpipm", 20, 1, steps, fast=True))
         show(ipopt_row(mode, 20, min(steps, 60)))
+        if mode in ("tdmpc", "dmpc"):
+            for n in (10, 20, 40):
+                show(rti_row(mode, "hpipm", n, 1, steps, value="fitted"))
+            show(rti_row(mode, "hpipm", 20, 5, steps, value="fitted"))
 
-    def find(mode: str, solver: str, n: int, it: int | None = 1) -> dict[str, Any]:
+    def find(mode: str, solver: str, n: int, it: int | None = 1, value: str = "random") -> dict[str, Any]:
+        value = value if mode in ("tdmpc", "dmpc") else "-"
         return next(
-            r for r in rows if r["mode"] == mode and r["solver"] == solver and r["N"] == n and r["iterations_per_step"] == it
+            r
+            for r in rows
+            if r["mode"] == mode
+            and r["solver"] == solver
+            and r["N"] == n
+            and r["iterations_per_step"] == it
+            and r["value"] == value
         )
 
-    summary = {}
+    summary: dict[str, Any] = {}
     for mode in MODES:
         rti = find(mode, "hpipm", 20)
         summary[mode] = {
             "hpipm_N20_median_ms": rti["median_ms"],
             "hpipm_N20_p95_over_median": rti["p95_ms"] / rti["median_ms"],
+            "hpipm_N20_cpu_p95_over_median": rti["cpu_p95_ms"] / rti["cpu_median_ms"],
             "ipopt_over_rti": find(mode, "ipopt (converged)", 20, None)["median_ms"] / rti["median_ms"],
             "hpipm_N40_over_N10": find(mode, "hpipm", 40)["median_ms"] / find(mode, "hpipm", 10)["median_ms"],
             "ms_per_extra_iteration": (find(mode, "hpipm", 20, 5)["median_ms"] - rti["median_ms"]) / 4,
             "qpoases_over_hpipm_N20": find(mode, "qpoases", 20)["median_ms"] / rti["median_ms"],
             "hpipm_fast_N20_median_ms": find(mode, "hpipm (fast)", 20)["median_ms"],
         }
+        if mode in ("tdmpc", "dmpc"):
+            fit = find(mode, "hpipm", 20, value="fitted")
+            summary[mode]["fitted_value"] = {
+                "hpipm_N20_median_ms": fit["median_ms"],
+                "hpipm_N20_p95_over_median": fit["p95_ms"] / fit["median_ms"],
+                "hpipm_N20_cpu_p95_over_median": fit["cpu_p95_ms"] / fit["cpu_median_ms"],
+                "hpipm_N40_over_N10": find(mode, "hpipm", 40, value="fitted")["median_ms"]
+                / find(mode, "hpipm", 10, value="fitted")["median_ms"],
+                "ms_per_extra_iteration": (find(mode, "hpipm", 20, 5, value="fitted")["median_ms"] - fit["median_ms"]) / 4,
+                "tracking_rms": fit["tracking_rms"],
+            }
+    info["fitted_value"] = _FITTED.get("fit")
     info["loadavg_end"] = os.getloadavg()
     print(json.dumps(summary, indent=1))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

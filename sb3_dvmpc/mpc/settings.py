@@ -23,10 +23,11 @@ rewrite ``c = (sqrt(c))^2``, i.e. ``g g^T / (2 max(c, value_curvature_floor))``.
 scale-consistent (it does not grow with the square of the value's magnitude)."""
 
 
-HPIPM_FAST_OPTIONS: dict[str, Any] = {"hpipm": {"res_m_max": 1e-6}}
+HPIPM_FAST_OPTIONS: dict[str, Any] = {"hpipm": {"res_m_max": 1e-8}}
 """``qp_options`` for a faster, less accurate HPIPM (merged over the default "speed_abs", mu0 = 1e-3, duality
-measure 1e-12): stopping at a duality measure of 1e-6 saved 2 of 6 interior-point iterations on RTI QPs of the UGV
-with a random value, but the applied input moved by up to 5e-3 and ill-conditioned tail inputs by 4e-2."""
+measure 1e-12): stopping at a duality measure of 1e-8 saved about one of 6 interior-point iterations on RTI QPs of the
+UGV with a random value; ill-conditioned tail inputs moved by up to 1e-2. At 1e-6 (two iterations saved) DMPC
+steps failed the step's own feasibility check in 118 of 250 closed-loop steps."""
 
 
 @dataclass(frozen=True)

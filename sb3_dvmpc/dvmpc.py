@@ -61,7 +61,8 @@ class DVMPC(OffPolicyAlgorithm):
     :param gradient_steps: How many gradient steps after each rollout (see ``train_freq``); ``-1`` does as many
         gradient steps as env steps were taken.
     :param n_steps: Number of rewards in each bootstrapped target (the paper's n); uses SB3's n-step replay
-    :param beta: Weight of the Jacobian penalty ``mean(||dV/ds||^2)`` (the paper's gradient regularisation)
+    :param beta: Weight of the Jacobian penalty ``mean(||dV/ds||^2)`` (the paper's gradient regularisation). 0.1 was
+        the most reliable TDMPC setting of ``benchmarks/learning.py`` (1e-3 to 1e-2 left seeds below Naive MPC).
     :param weight_decay: Weight lambda of the explicit L2 term ``||theta||^2`` in the loss (the paper's lambda)
     :param mirror: Augment the replay samples with the prediction model's symmetry maps (only used when
         ``replay_buffer_class`` is ``None``; no effect if the model has no ``mirror_obs``)
@@ -76,7 +77,8 @@ class DVMPC(OffPolicyAlgorithm):
         ``"module:function"`` string)
     :param stats_window_size: Window size for the rollout logging (episode reward, length, tracking RMSE)
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
-    :param policy_kwargs: Additional arguments to be passed to the policy on creation: ``mode``, the value net's
+    :param policy_kwargs: Additional arguments to be passed to the policy on creation: ``mode`` (default ``"tdmpc"``,
+        or ``"dmpc"`` when the prediction model's reward is not differentiable, e.g. the sparse reward), the value net's
         ``net_arch``/``activation``/``value_output``, and any :class:`~sb3_dvmpc.mpc.settings.MpcSettings` field
         (``horizon``, ``qp_solver``, ``sqp_iterations``, ``mu``, ``reward_weight``, ...). See :class:`MpcPolicy`.
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
@@ -105,7 +107,7 @@ class DVMPC(OffPolicyAlgorithm):
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 1,
         n_steps: int = 10,
-        beta: float = 1e-3,
+        beta: float = 0.1,
         weight_decay: float = 1e-5,
         mirror: bool = True,
         torch_threads: int | None = 1,
@@ -189,6 +191,8 @@ class DVMPC(OffPolicyAlgorithm):
         # The MPC discounts with the algorithm's gamma unless told otherwise.
         self.policy_kwargs.setdefault("gamma", self.gamma)
         model = self.policy_kwargs["prediction_model"]
+        # TDMPC needs the reward in its cost; a sparse (non-differentiable) reward leaves DMPC, the paper's choice.
+        self.policy_kwargs.setdefault("mode", "tdmpc" if model.reward_is_differentiable else "dmpc")
 
         if self.replay_buffer_class is None:
             self.replay_buffer_class = SymmetricNStepReplayBuffer

@@ -1,0 +1,301 @@
+"""Learning benchmark: does DVMPC learn to track? (issue 4's targets 1-4, over several seeds).
+
+Trains DVMPC on ``path="random"`` for each seed, then evaluates the learned value in the requested actor modes on the
+evaluation set of ``benchmarks/evaluation.py`` (three paths, fixed and seeded spread starts), next to Naive and
+Expert MPC driven on the same episodes. Prints the score ``(R - R_naive) / (R_expert - R_naive)``, the return per
+episode, terminations, wall time and env steps as mean and spread over the seeds, and merges the run into
+``benchmarks/results/learning.json`` under its ``--tag``.
+
+Examples (the presets set reward, tau, steps and modes; ``--algo``/``--policy``/``--eval`` override single knobs)::
+
+    python benchmarks/learning.py target1                      # dense, tau 0.6, TDMPC, 3,000 steps, 5 seeds
+    python benchmarks/learning.py target2                      # 10,000 steps of TDMPC roll-outs; eval TDMPC and DMPC
+    python benchmarks/learning.py target3                      # the same, evaluated at tau 0.2 / 0.6 / 0.8
+    python benchmarks/learning.py target4                      # sparse reward, DMPC roll-outs, 20,000 steps
+    python benchmarks/learning.py target1 --policy sqp_iterations=5 --algo gradient_steps=3 --tag t1_sqp5_g3
+    python benchmarks/learning.py target2 --eval reward_weight=1.0 --tag t2_rw1
+
+Knob values are parsed as Python literals (``net_arch=[64,64]``, ``mode='dmpc'``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from evaluation import ENV_IDS, EVAL_PATHS, baseline_policy, episode_scores, eval_episodes, evaluate
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_dvmpc import DVMPC
+
+RESULTS = Path(__file__).resolve().parent / "results" / "learning.json"
+
+DMPC_R = {"name": "dmpc+reward", "mode": "dmpc", "reward_weight": 1.0}
+DMPC = {"name": "dmpc", "mode": "dmpc", "reward_weight": 0.0}
+PRESETS: dict[str, dict[str, Any]] = {
+    "target1": {"reward": "dense", "tau": 0.6, "steps": 3_000, "train_mode": "tdmpc", "eval_taus": [0.6],
+                "controllers": [{"name": "tdmpc", "mode": "tdmpc"}, DMPC_R]},
+    "target2": {"reward": "dense", "tau": 0.6, "steps": 10_000, "train_mode": "tdmpc", "eval_taus": [0.6],
+                "controllers": [{"name": "tdmpc", "mode": "tdmpc"}, DMPC, DMPC_R]},
+    "target3": {"reward": "dense", "tau": 0.6, "steps": 10_000, "train_mode": "tdmpc", "eval_taus": [0.2, 0.6, 0.8],
+                "controllers": [{"name": "tdmpc", "mode": "tdmpc"}, DMPC_R]},
+    "target4": {"reward": "sparse", "tau": 0.6, "steps": 20_000, "train_mode": "dmpc", "eval_taus": [0.6],
+                "controllers": [DMPC]},
+}  # fmt: skip
+MIRROR = {"mirror_obs": "ugv_envs.symmetry:mirror_obs", "mirror_action": "ugv_envs.symmetry:mirror_action"}
+ALGO_DEFAULTS: dict[str, Any] = {"replay_buffer_kwargs": MIRROR}
+"""DVMPC arguments of every run unless ``--algo`` overrides them: the paper's mirror augmentation with the UGV maps
+(``--algo mirror=False replay_buffer_kwargs={}`` switches it off)."""
+SOLVER_KEYS: tuple[str, ...] = (
+    "horizon", "qp_solver", "qp_options", "sqp_iterations", "cold_start_iterations", "mu", "rk4_substeps",
+    "warm_start_tolerance",
+)  # fmt: skip
+"""MPC settings that are the solver's, not the objective's: the same-solver Naive control uses the learned one's."""
+
+
+def parse_knobs(items: list[str] | None) -> dict[str, Any]:
+    """``["a=1", "b='x'"]`` -> ``{"a": 1, "b": "x"}`` (values as Python literals, bare words as strings)."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise SystemExit(f"knob {item!r} must be key=value")
+        try:
+            out[key] = ast.literal_eval(raw)
+        except (ValueError, SyntaxError):
+            out[key] = raw
+    return out
+
+
+class CurveCallback(BaseCallback):
+    """Scores the current value every ``every`` env steps with one controller on the fixed starts (its time is not
+    counted as training time)."""
+
+    def __init__(self, every: int, cfg: dict[str, Any], controller: dict[str, Any]) -> None:
+        super().__init__()
+        self.every, self.cfg, self.controller = every, cfg, controller
+        self.points: list[dict[str, Any]] = []
+        self.eval_time = 0.0
+        self._next = every
+
+    def _on_step(self) -> bool:
+        if self.every > 0 and self.num_timesteps >= self._next:
+            self._next += self.every
+            t0 = time.perf_counter()
+            policy = eval_copy(self.model, self.controller, self.cfg["eval"])
+            res = evaluate(policy, eval_episodes(0), self.cfg["reward"], self.cfg["tau"])
+            self.points.append({"steps": self.num_timesteps, "returns": [r["return"] for r in res]})
+            self.eval_time += time.perf_counter() - t0
+        return True
+
+
+def controller_settings(controller: dict[str, Any], overrides: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """``(mode, MPC setting overrides)`` of an evaluation controller entry."""
+    settings = {k: v for k, v in controller.items() if k not in ("name", "mode")}
+    return controller["mode"], {**settings, **overrides}
+
+
+def eval_copy(model: DVMPC, controller: dict[str, Any], overrides: dict[str, Any]) -> Any:
+    """A copy of the model's policy as an evaluation controller, sharing nothing with the training actor."""
+    mode, settings = controller_settings(controller, overrides)
+    policy = type(model.policy)(**{**model.policy._get_constructor_parameters(), "mode": mode, **settings})
+    policy.load_state_dict(model.policy.state_dict())
+    return policy
+
+
+def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
+    """One seed: train on random paths, then evaluate every (controller, tau)."""
+    th.set_num_threads(1)
+    env = gym.make(ENV_IDS[cfg["reward"]], path="random", turn_time_constant=cfg["tau"])
+    policy_kwargs = {**cfg["policy"], "mode": cfg["train_mode"]}
+    model = DVMPC("MpcPolicy", env, seed=seed, policy_kwargs=policy_kwargs, **cfg["algo"])
+    curve = CurveCallback(cfg["curve_every"], cfg, cfg["controllers"][0])
+    t0 = time.perf_counter()
+    model.learn(cfg["steps"], callback=curve)
+    wall = time.perf_counter() - t0 - curve.eval_time
+    episodes = eval_episodes(cfg["n_spread"])
+    evals: dict[str, Any] = {}
+    for tau in cfg["eval_taus"]:
+        for controller in cfg["controllers"]:
+            policy = eval_copy(model, controller, cfg["eval"])
+            evals[f"{controller['name']}@{tau}"] = evaluate(policy, episodes, cfg["reward"], tau)
+    return {
+        "seed": seed,
+        "wall_s": wall,
+        "env_steps": model.num_timesteps,
+        "updates": model._n_updates,
+        "train_failures": int(model.policy.solver.n_failures),
+        "curve": curve.points,
+        "evals": evals,
+    }
+
+
+def solver_of(cfg: dict[str, Any], controller: dict[str, Any]) -> dict[str, Any]:
+    """The solver settings a controller runs with (training policy kwargs, then its own, then ``--eval``)."""
+    _, settings = controller_settings(controller, cfg["eval"])
+    merged = {**cfg["policy"], **settings}
+    return {k: merged[k] for k in SOLVER_KEYS if k in merged}
+
+
+def baseline_key(mode: str, tau: float, solver: dict[str, Any] | None = None) -> str:
+    return f"{mode}{json.dumps(solver, sort_keys=True) if solver else ''}@{tau}"
+
+
+def baselines(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Naive and Expert MPC at their default settings on the evaluation episodes at every evaluation tau, and Naive
+    with each evaluated controller's solver settings (the control for gains that come from the solver, not the value).
+    The sparse reward is not differentiable: there the baselines plan with the dense reward and are judged on the
+    sparse one."""
+    th.set_num_threads(1)
+    episodes = eval_episodes(cfg["n_spread"])
+    out: dict[str, Any] = {}
+    for tau in cfg["eval_taus"]:
+        runs = [("naive", {}), ("expert", {})] + [("naive", solver_of(cfg, c)) for c in cfg["controllers"]]
+        for mode, solver in runs:
+            key = baseline_key(mode, tau, solver)
+            if key not in out:
+                out[key] = evaluate(baseline_policy(mode, "dense", tau, **solver), episodes, cfg["reward"], tau)
+    return out
+
+
+def summarise(cfg: dict[str, Any], runs: list[dict[str, Any]], base: dict[str, Any]) -> dict[str, Any]:
+    """Scores and returns as mean / std / per seed."""
+    summary: dict[str, Any] = {"controllers": {}}
+    episodes = [e.name for e in eval_episodes(cfg["n_spread"])]
+    n_fixed = len(EVAL_PATHS)
+    for controller in cfg["controllers"]:
+        for tau in cfg["eval_taus"]:
+            key = f"{controller['name']}@{tau}"
+            naive, expert = base[baseline_key("naive", tau)], base[baseline_key("expert", tau)]
+            per_seed = np.array([episode_scores(r["evals"][key], naive, expert) for r in runs])  # (seeds, episodes)
+            seed_scores = per_seed.mean(axis=1)
+            returns = np.array([[e["return"] for e in r["evals"][key]] for r in runs])
+            inside = np.array([[e["inside_box"] for e in r["evals"][key]] for r in runs])
+            entry = {
+                "score_mean": float(seed_scores.mean()),
+                "score_std": float(seed_scores.std()),
+                "score_per_seed": seed_scores.tolist(),
+                "score_fixed_starts_mean": float(per_seed[:, :n_fixed].mean()),
+                "terminations": int(sum(e["terminated"] for r in runs for e in r["evals"][key])),
+                "episodes": len(runs) * len(episodes),
+                "return_mean": dict(zip(episodes, returns.mean(axis=0).tolist(), strict=True)),
+                "return_std": dict(zip(episodes, returns.std(axis=0).tolist(), strict=True)),
+                "inside_box_mean": dict(zip(episodes, inside.mean(axis=0).tolist(), strict=True)),
+            }
+            solver = solver_of(cfg, controller)
+            if solver:
+                same = base[baseline_key("naive", tau, solver)]
+                entry["same_solver_naive_score"] = float(episode_scores(same, naive, expert).mean())
+                entry["score_vs_same_solver_naive"] = float(
+                    np.mean([episode_scores(r["evals"][key], same, expert).mean() for r in runs])
+                )
+            summary["controllers"][key] = entry
+    summary["wall_s_mean"] = float(np.mean([r["wall_s"] for r in runs]))
+    summary["wall_s_std"] = float(np.std([r["wall_s"] for r in runs]))
+    summary["env_steps"] = int(runs[0]["env_steps"])
+    summary["updates"] = int(runs[0]["updates"])
+    summary["train_failures"] = int(sum(r["train_failures"] for r in runs))
+    return summary
+
+
+def print_table(tag: str, cfg: dict[str, Any], summary: dict[str, Any], base: dict[str, Any]) -> None:
+    episodes = [e.name.replace("tight_turn", "tight").replace("straight", "str").replace("/spread", "/s") for e in
+                eval_episodes(cfg["n_spread"])]  # fmt: skip
+    print(f"\n== {tag}: reward={cfg['reward']} tau={cfg['tau']} steps={cfg['steps']} train_mode={cfg['train_mode']} "
+          f"seeds={cfg['seeds']}")  # fmt: skip
+    print(f"   algo={cfg['algo']} policy={cfg['policy']} eval={cfg['eval']}")
+    print(f"   train wall {summary['wall_s_mean']:.1f} +- {summary['wall_s_std']:.1f} s, {summary['env_steps']} env steps, "
+          f"{summary['updates']} updates, {summary['train_failures']} MPC failures in training")  # fmt: skip
+    print(f"{'controller':<22}{'score':>14}" + "".join(f"{e:>13}" for e in episodes) + f"{'term':>6}")
+    for key, row in base.items():
+        rets = "".join(f"{e['return']:>13.2f}" for e in row)
+        print(f"{key[:22]:<22}{'':>14}{rets}{sum(e['terminated'] for e in row):>6}")
+    for key, s in summary["controllers"].items():
+        rets = "".join(f"{s['return_mean'][e]:>8.2f}+-{s['return_std'][e]:<3.1f}" for e in s["return_mean"])
+        print(f"{key[:22]:<22}{s['score_mean']:>7.2f} +- {s['score_std']:<4.2f}{rets}{s['terminations']:>6}")
+        line = f"{'':<22}per seed: {', '.join(f'{x:.2f}' for x in s['score_per_seed'])}; fixed starts: " \
+               f"{s['score_fixed_starts_mean']:.2f}"  # fmt: skip
+        if "same_solver_naive_score" in s:
+            line += (f"; naive with this solver scores {s['same_solver_naive_score']:.2f}, score vs it "
+                     f"{s['score_vs_same_solver_naive']:.2f}")  # fmt: skip
+        print(line)
+        if cfg["reward"] == "sparse":
+            print(f"{'':<22}inside box: " + ", ".join(f"{e}={v:.2f}" for e, v in s["inside_box_mean"].items()))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("preset", choices=sorted(PRESETS))
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=None, help="env steps of training (preset's if omitted)")
+    parser.add_argument("--tau", type=float, default=None, help="training tau (preset's if omitted)")
+    parser.add_argument("--train-mode", default=None, help="actor of the training roll-outs (preset's if omitted)")
+    parser.add_argument("--algo", nargs="*", help="DVMPC constructor knobs, key=value")
+    parser.add_argument("--policy", nargs="*", help="policy_kwargs (MPC settings, value net), key=value")
+    parser.add_argument("--eval", nargs="*", help="MPC settings for every evaluation controller, key=value")
+    parser.add_argument("--controllers", default=None, help='JSON list, e.g. \'[{"name": "t", "mode": "tdmpc"}]\'')
+    parser.add_argument("--n-spread", type=int, default=2, help="seeded spread starts per evaluation path")
+    parser.add_argument("--curve-every", type=int, default=0, help="curve point every this many steps (0: none)")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    parser.add_argument("--tag", default=None, help="name of this run in learning.json (default: the preset)")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON file the run is merged into")
+    args = parser.parse_args(argv)
+
+    cfg: dict[str, Any] = dict(PRESETS[args.preset])
+    cfg.update(
+        steps=args.steps or cfg["steps"],
+        tau=args.tau if args.tau is not None else cfg["tau"],
+        seeds=args.seeds,
+        algo={**ALGO_DEFAULTS, **parse_knobs(args.algo)},
+        policy=parse_knobs(args.policy),
+        eval=parse_knobs(args.eval),
+        n_spread=args.n_spread,
+        curve_every=args.curve_every,
+        preset=args.preset,
+        command=" ".join(["python benchmarks/learning.py", *(argv if argv is not None else sys.argv[1:])]),
+    )
+    if args.train_mode:
+        cfg["train_mode"] = args.train_mode
+    if args.controllers:
+        cfg["controllers"] = json.loads(args.controllers)
+    tag = args.tag or args.preset
+
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        base_future = pool.submit(baselines, cfg)
+        runs = list(pool.map(train_and_evaluate, [cfg] * args.seeds, range(args.seeds)))
+        base = base_future.result()
+    total = time.perf_counter() - t0
+    summary = summarise(cfg, runs, base)
+    print_table(tag, cfg, summary, base)
+    print(f"   benchmark wall {total:.0f} s with {args.workers} workers")
+
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    data = json.loads(args.out.read_text()) if args.out.exists() else {}
+    data[tag] = {"config": cfg, "summary": summary, "baselines": base, "runs": runs, "benchmark_wall_s": total}
+    args.out.write_text(json.dumps(data, indent=1, default=_json_default))
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, float) and math.isnan(x):
+        return None
+    raise TypeError(type(x))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,7 +1,8 @@
 """Speed of the RTI-SQP MPC step, per mode, QP solver and horizon, against ipopt solving the same OCP to convergence.
 
-Every row is a closed loop on the "curves" path at tau = 0 (an ideal turn response), 250 control steps (episodes are
-restarted if they end early: with a random value the value modes may leave the track). The value is a 2x64 tanh MLP,
+Every row is a closed loop on the "curves" path at tau = 0 (an ideal turn response): 3 rounds of 100 control steps,
+interleaved over all rows so that they share the machine's load (episodes are restarted if they end early: with a
+random value the value modes may leave the track); qpOASES rows run one round. The value is a 2x64 tanh MLP,
 in two versions (column "value"):
 
 * ``random``: fixed-seed random weights (the worst case for the QP: its gradient drives the tail of the plan into
@@ -115,45 +116,50 @@ def _env(n: int) -> gym.Env:
     return gym.make("ugv_envs:UGV/PathTracking-v0", path="curves", turn_time_constant=0.0, preview_steps=max(n, 20))
 
 
-def closed_loop(solve: Any, n: int, steps: int) -> dict[str, Any]:
-    """Run ``solve(obs, episode_start) -> (action, iterations, success)`` for ``steps`` steps; time every call."""
+def closed_loop(solve: Any, n: int, steps: int, samples: dict[str, list] | None = None) -> dict[str, list]:
+    """Run ``solve(obs, episode_start) -> (action, iterations, success)`` for ``steps`` steps from the same start;
+    time every call and append the samples to ``samples`` (a new dict if None)."""
+    samples = samples if samples is not None else {k: [] for k in ("wall", "cpu", "iters", "errors", "failures")}
     env = _env(n)
     obs, _ = env.reset(seed=0)
-    wall, cpu, iters, errors, failures, start = [], [], [], [], 0, True
+    start = True
     for _ in range(steps):
         t0, c0 = time.perf_counter(), time.thread_time()
         action, iterations, success = solve(obs, start)
-        cpu.append(time.thread_time() - c0)
-        wall.append(time.perf_counter() - t0)
-        iters.append(iterations)
-        failures += not success
+        samples["cpu"].append(time.thread_time() - c0)
+        samples["wall"].append(time.perf_counter() - t0)
+        samples["iters"].append(iterations)
+        samples["failures"].append(not success)
         obs, _, terminated, truncated, info = env.step(action)
-        errors.append(info["tracking_error"])
+        samples["errors"].append(info["tracking_error"])
         start = terminated or truncated
         if start:
             obs, _ = env.reset()
+    return samples
+
+
+def summarise(samples: dict[str, list]) -> dict[str, Any]:
+    wall, cpu = np.array(samples["wall"]), np.array(samples["cpu"])
     return {
         "median_ms": float(np.median(wall) * 1e3),
         "p95_ms": float(np.percentile(wall, 95) * 1e3),
         "cpu_median_ms": float(np.median(cpu) * 1e3),
         "cpu_p95_ms": float(np.percentile(cpu, 95) * 1e3),
-        "sqp_iterations": float(np.mean(iters)),
-        "failures": int(failures),
-        "tracking_rms": float(np.sqrt(np.mean(np.square(errors)))),
-        "steps": steps,
+        "sqp_iterations": float(np.mean(samples["iters"])),
+        "failures": int(np.sum(samples["failures"])),
+        "tracking_rms": float(np.sqrt(np.mean(np.square(samples["errors"])))),
+        "steps": len(wall),
     }
 
 
-def rti_row(
-    mode: str, qp_solver: str, n: int, iterations: int, steps: int, fast: bool = False, value: str = "random"
-) -> dict[str, Any]:
+def rti_solver(
+    mode: str, qp_solver: str, n: int, iterations: int, fast: bool = False, value: str = "random"
+) -> tuple[Any, dict[str, Any]]:
+    """A built RTI solver as ``solve(obs, episode_start)`` and its row's labels."""
     model = _env(n).unwrapped.prediction_model()
     spec, theta = value_weights(model, value)
-    settings = MpcSettings(mode=mode, qp_solver=qp_solver, horizon=n, sqp_iterations=iterations)
-    if fast:
-        settings = MpcSettings(
-            mode=mode, qp_solver=qp_solver, horizon=n, sqp_iterations=iterations, qp_options=HPIPM_FAST_OPTIONS
-        )
+    qp_options = HPIPM_FAST_OPTIONS if fast else {}
+    settings = MpcSettings(mode=mode, qp_solver=qp_solver, horizon=n, sqp_iterations=iterations, qp_options=qp_options)
     solver = MpcSolver(model, settings, spec)
     solver.set_value_parameters(theta)
 
@@ -162,10 +168,9 @@ def rti_row(
         return r.action, r.iterations, r.success
 
     solve(_env(n).reset(seed=0)[0], True)  # build outside the timing
-    row = closed_loop(solve, n, steps)
     label = f"{qp_solver} (fast)" if fast else qp_solver
     value = value if mode in ("tdmpc", "dmpc") else "-"
-    return {"solver": label, "mode": mode, "value": value, "N": n, "iterations_per_step": iterations, **row}
+    return solve, {"solver": label, "mode": mode, "value": value, "N": n, "iterations_per_step": iterations}
 
 
 class IpoptMpc:
@@ -231,7 +236,7 @@ def ipopt_row(mode: str, n: int, steps: int) -> dict[str, Any]:
     model = _env(n).unwrapped.prediction_model()
     spec, theta = value_weights(model)
     mpc = IpoptMpc(model, mode, n, spec, theta)
-    row = closed_loop(mpc, n, steps)
+    row = summarise(closed_loop(mpc, n, steps))
     value = "random" if mode in ("tdmpc", "dmpc") else "-"
     return {"solver": "ipopt (converged)", "mode": mode, "value": value, "N": n, "iterations_per_step": None, **row}
 
@@ -254,7 +259,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps and no qpoases at N=40 (a smoke run)")
     args = parser.parse_args()
-    steps = 60 if args.quick else 250
+    # The machine is shared: every RTI row runs `rounds` closed loops of `steps` steps, the rounds interleaved over
+    # all rows, so that every row sees the same load; its figures pool all its steps. qpOASES and ipopt (slow
+    # baselines, 10x or more) run one round.
+    rounds, steps = (1, 60) if args.quick else (3, 100)
     info = {
         "platform": platform.platform(),
         "cpu_count": os.cpu_count(),
@@ -279,20 +287,30 @@ def main() -> None:
             flush=True,
         )
 
+    specs: list[dict[str, Any]] = []
     for mode in MODES:
         for qp_solver in ("hpipm", "qpoases"):
             for n in (10, 20, 40):
-                if args.quick and qp_solver == "qpoases" and n == 40:
-                    continue
-                show(rti_row(mode, qp_solver, n, 1, steps))
+                if not (args.quick and qp_solver == "qpoases" and n == 40):
+                    specs.append({"mode": mode, "qp_solver": qp_solver, "n": n, "iterations": 1})
         for iterations in (2, 5):
-            show(rti_row(mode, "hpipm", 20, iterations, steps))
-        show(rti_row(mode, "hpipm", 20, 1, steps, fast=True))
-        show(ipopt_row(mode, 20, min(steps, 60)))
+            specs.append({"mode": mode, "qp_solver": "hpipm", "n": 20, "iterations": iterations})
+        specs.append({"mode": mode, "qp_solver": "hpipm", "n": 20, "iterations": 1, "fast": True})
         if mode in ("tdmpc", "dmpc"):
             for n in (10, 20, 40):
-                show(rti_row(mode, "hpipm", n, 1, steps, value="fitted"))
-            show(rti_row(mode, "hpipm", 20, 5, steps, value="fitted"))
+                specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, "value": "fitted"})
+            specs.append({"mode": mode, "qp_solver": "hpipm", "n": 20, "iterations": 5, "value": "fitted"})
+    built = [rti_solver(**spec) for spec in specs]
+    samples: list[dict[str, list] | None] = [None] * len(specs)
+    for r in range(rounds):
+        for i, (spec, (solve, _)) in enumerate(zip(specs, built, strict=True)):
+            if r == 0 or spec["qp_solver"] == "hpipm":
+                samples[i] = closed_loop(solve, spec["n"], steps, samples[i])
+    for (_, labels), sample in zip(built, samples, strict=True):
+        assert sample is not None
+        show({**labels, **summarise(sample)})
+    for mode in MODES:
+        show(ipopt_row(mode, 20, 60))
 
     def find(mode: str, solver: str, n: int, it: int | None = 1, value: str = "random") -> dict[str, Any]:
         value = value if mode in ("tdmpc", "dmpc") else "-"

@@ -10,7 +10,8 @@ One control step:
    microsecond): it evaluates the value network once for every stage that needs it (a batched matrix "oracle":
    value, gradient and, for dmpc, Hessian-vector products), linearises the multiple-shooting RK4 dynamics and the
    costs into the Gauss-Newton QP (:mod:`sb3_dvmpc.mpc.costs` plus ``mu * I``) in the interleaved variables
-   ``[x0 u0 x1 u1 ... xN]`` that HPIPM needs, solves it with the chosen ``conic`` plugin and returns ``w + dw``;
+   ``[u0 x1 u1 ... xN]`` that HPIPM needs (``dx0 = 0`` eliminated), solves it with the chosen ``conic`` plugin and
+   returns ``w + dw`` and the state appended to the next warm start;
 4. check the return code, the finiteness and the constraint violation of the step (several plugins report success
    while failing), and fall back to a safe action on any failure: the shifted previous plan's input if there was a
    consistent one, else ``model.safe_action`` (braking). Failures are counted in ``n_failures`` and drop the warm

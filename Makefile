@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: test install lint bench clean-venv
+.PHONY: test demo install lint bench clean-venv
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -17,6 +17,17 @@ $(STAMP): pyproject.toml | $(PY)
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# The main job: train DVMPC (dense reward, tau = 0.6, TDMPC roll-outs) with the progress bar and TensorBoard logs in
+# runs/, compare naive / expert / tdmpc / dmpc on the evaluation paths, write PNGs to demo_out/.
+demo: $(STAMP)
+	$(PY) benchmarks/demo.py --logdir runs --out demo_out
+
+# The benchmarks (each prints a table and writes benchmarks/results/<name>.json).
+bench: $(STAMP)
+	$(PY) benchmarks/mpc_speed.py
+	$(PY) benchmarks/classic_tracking.py
+	$(PY) benchmarks/learning.py target1
 
 test: $(STAMP)
 	$(PY) -m pytest -m "not slow" -q

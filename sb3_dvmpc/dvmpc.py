@@ -122,6 +122,9 @@ class DVMPC(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        # _setup_model fills in the prediction model, gamma and mode: work on a copy so that the caller's dict (reused
+        # for a second model, or written to RL Zoo's config.yml) stays as given.
+        policy_kwargs = None if policy_kwargs is None else dict(policy_kwargs)
         super().__init__(
             policy,
             env,

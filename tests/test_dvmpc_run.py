@@ -180,3 +180,13 @@ def test_same_seed_same_learning_curve():
     rewards_b, theta_b = run()
     np.testing.assert_array_equal(rewards_a, rewards_b)
     np.testing.assert_array_equal(theta_a, theta_b)
+
+
+def test_policy_kwargs_of_the_caller_are_not_changed() -> None:
+    import gymnasium as gym
+
+    from sb3_dvmpc import DVMPC
+
+    kwargs = {"horizon": 10}
+    DVMPC("MpcPolicy", gym.make("ugv_envs:UGV/PathTracking-v0"), policy_kwargs=kwargs, gamma=0.9)
+    assert kwargs == {"horizon": 10}

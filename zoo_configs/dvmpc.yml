@@ -19,7 +19,7 @@ UGV/PathTracking-v0:
   gradient_steps: 3            # critic updates per training: the paper's 10,000 updates over ~3,000 samples
   tau: 0.005                   # Polyak coefficient of the target critic: theta' <- (1 - tau) theta' + tau theta
   learning_rate: 1.0e-3        # Adam step size of the critic
-  beta: 1.0e-3                 # weight of the Jacobian penalty beta * mean(||dV/ds||^2) (Section 3.1)
+  beta: 0.1                    # weight of the Jacobian penalty beta * mean(||dV/ds||^2) (Section 3.1); 0.1 measured best for TDMPC
   weight_decay: 1.0e-5         # lambda of the L2 term lambda * ||theta||^2 in the critic's loss
   learning_starts: 100         # env steps (driven by the MPC, never random) before the first critic update
   buffer_size: 20000           # replay capacity in transitions: the whole run fits
@@ -47,7 +47,7 @@ UGV/PathTrackingSparse-v0:
   gradient_steps: 3            # critic updates per training
   tau: 0.005                   # Polyak coefficient of the target critic
   learning_rate: 1.0e-3        # Adam step size of the critic
-  beta: 1.0e-3                 # weight of the Jacobian penalty
+  beta: 0.1                    # weight of the Jacobian penalty
   weight_decay: 1.0e-5         # lambda of the L2 term in the critic's loss
   learning_starts: 100         # env steps (driven by the MPC) before the first critic update
   buffer_size: 20000           # replay capacity in transitions: the whole run fits

@@ -22,11 +22,10 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_dvmpc.mpc.interface import PredictionModel, check_prediction_model
-from sb3_dvmpc.mpc.settings import MpcSettings
+from sb3_dvmpc.mpc.settings import MODES, MpcSettings
 from sb3_dvmpc.mpc.sqp import MpcSolver
 from sb3_dvmpc.mpc.value import ValueNet, ValueSpec, flat_parameters
 
-MODES: tuple[str, ...] = ("naive", "expert", "tdmpc", "dmpc")
 _MPC_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(MpcSettings))
 
 
@@ -133,8 +132,7 @@ class MpcPolicy(BasePolicy):
 
     @mode.setter
     def mode(self, mode: str) -> None:
-        if mode not in MODES:
-            raise ValueError(f"mode={mode!r} is not allowed; allowed modes: {MODES}.")
+        # The solver validates the mode (and whether the model's reward allows it) before anything changes.
         self.solver.mode = mode
         self.settings = dataclasses.replace(self.settings, mode=mode)
 

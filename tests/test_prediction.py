@@ -96,3 +96,27 @@ def test_mirror_maps_make_the_mpc_equivariant() -> None:
         mirrored = MpcSolver(model, MpcSettings(mode="expert")).step(model.mirror_obs(obs)).action
         np.testing.assert_allclose(model.mirror_action(mirrored), action, atol=1e-6)
         np.testing.assert_allclose(model.mirror_obs(model.mirror_obs(obs)), obs)
+
+
+def test_casadi_fast_path_matches_the_numpy_maps() -> None:
+    """observation_function, shift_function and action_function (the solver's fused path) equal their numpy maps."""
+    env = _env(path="random")
+    model = env.unwrapped.prediction_model()
+    shift, act = model.shift_function(21), model.action_function()
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=2)
+    for _ in range(10):
+        next_obs, *_ = env.step(rng.uniform(-1, 1, 2))
+        for horizon in (5, 20):
+            x0, ref = model.split_observation(next_obs, horizon)
+            fx0, fref = model.observation_function(horizon)(next_obs)
+            np.testing.assert_allclose(np.array(fx0).ravel(), x0, atol=1e-12)
+            np.testing.assert_allclose(np.array(fref).T, ref, atol=1e-12)
+        x = rng.normal(size=(21, 5))
+        x[:, 2] += rng.uniform(-10, 10)  # headings some turns away: the 2 pi re-wrapping too
+        np.testing.assert_allclose(np.array(shift(x.T, obs, next_obs)).T, model.shift_state(x, obs, next_obs), atol=1e-12)
+        u = rng.uniform(-5, 5, 2)  # beyond the bounds at times: the clipping too
+        np.testing.assert_allclose(np.array(act(x0, u)).ravel(), model.action_from_plan(x0, u), atol=1e-12)
+        obs = next_obs
+    with pytest.raises(ValueError, match="1..20"):
+        model.observation_function(21)

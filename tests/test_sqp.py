@@ -290,6 +290,51 @@ def test_cold_start_matches_a_warm_rti_step() -> None:
     np.testing.assert_allclose(cold.action, warm.action, atol=0.02)
 
 
+def test_a_failed_warm_step_falls_back_to_the_shifted_plan() -> None:
+    solver = _solver("tdmpc")
+    env = _env(path="curves")
+    obs, _ = env.reset(seed=0)
+    for k in range(5):
+        previous = solver.step(obs, episode_start=k == 0)
+        obs, *_ = env.step(previous.action)
+    solver._steps["tdmpc"].theta[0] = np.nan  # a poisoned weight (set_value_parameters refuses it)
+    result = solver.step(obs)
+    assert result.warm_started and not result.success and solver.n_failures == 1
+    np.testing.assert_allclose(result.u_plan, np.vstack([previous.u_plan[1:], previous.u_plan[-1:]]), atol=1e-12)
+    x0, _ = solver.model.split_observation(obs, 20)
+    np.testing.assert_allclose(result.action, solver.model.action_from_plan(x0, result.u_plan[0]), atol=1e-12)
+
+
+class _NumpyOnlyModel(UGVPredictionModel):
+    """The UGV model without its CasADi fast path: the solver takes the generic route through the numpy maps."""
+
+    observation_function = None
+    shift_function = None
+    action_function = None
+
+
+@pytest.mark.parametrize("mode", ["naive", "dmpc"])
+def test_the_fused_fast_path_matches_the_numpy_path(mode: str) -> None:
+    fast = _solver(mode)
+    generic = MpcSolver(_NumpyOnlyModel(), MpcSettings(mode=mode), SPEC)
+    generic.set_value_parameters(_theta())
+    env = _env(path="curves", tau=0.6)
+    obs, _ = env.reset(seed=0)
+    for k in range(25):
+        a, b = fast.step(obs, episode_start=k == 0), generic.step(obs, episode_start=k == 0)
+        assert a.success and a.warm_started == (k > 0)
+        assert (a.warm_started, a.iterations, a.success) == (b.warm_started, b.iterations, b.success)
+        np.testing.assert_allclose(a.action, b.action, atol=1e-9)
+        np.testing.assert_allclose(a.x_plan, b.x_plan, atol=1e-9)
+        np.testing.assert_allclose(a.u_plan, b.u_plan, atol=1e-9)
+        obs, *_ = env.step(a.action)
+    assert fast._steps[mode].prepare_fn is not None and generic._steps[mode].prepare_fn is None
+    other, _ = _env(path="random").reset(seed=5)
+    assert not fast.step(other).warm_started and not generic.step(other).warm_started
+    with pytest.raises(ValueError, match="shape"):
+        fast.step(obs[:-3])
+
+
 # ---- modes, settings, QP solvers ---------------------------------------------------------------------------------
 
 

@@ -224,5 +224,40 @@ class UGVPredictionModel:
         affine = np.array(((c, -s), (s, c), (-(c * dx + s * dy), s * dx - c * dy)))
         x[..., :2] = x[..., :2] @ affine[:2] + affine[2]
         first = float(x[0, 2] if x.ndim == 2 else x[2]) - dpsi
-        x[..., 2] -= dpsi + 2 * math.pi * round((first - float(obs_next[2])) / (2 * math.pi))
+        # floor(a + 1/2) rather than round(a) (half to even): the rule shift_function can write in CasADi.
+        x[..., 2] -= dpsi + 2 * math.pi * math.floor((first - float(obs_next[2])) / (2 * math.pi) + 0.5)
         return x
+
+    # ---- CasADi forms of the per-step maps (optional members of the interface: MpcSolver's fused fast path) ----------
+
+    def observation_function(self, horizon: int) -> ca.Function:
+        """``split_observation`` as ``Function([obs (obs_dim,)], [x0 (5,), ref (3, horizon + 1)])``."""
+        if not 1 <= horizon <= self.preview_steps:
+            raise ValueError(f"horizon={horizon} is outside the allowed range 1..{self.preview_steps} (the preview length).")
+        obs = ca.SX.sym("obs", self.obs_dim)
+        l = self.params.l  # noqa: E741
+        x0 = ca.vertcat(obs[0] - l * ca.cos(obs[2]), obs[1] - l * ca.sin(obs[2]), obs[2], obs[CMD_SLICE])
+        # The preview is interleaved pose by pose: read column-major, column j - 1 is pose j.
+        preview = ca.reshape(obs[PREVIEW_START : PREVIEW_START + 3 * horizon], 3, horizon)
+        ref = ca.horzcat(ca.SX.zeros(3, 1), preview)
+        return ca.Function("split_observation", [obs], [x0, ref], ["obs"], ["x0", "ref"])
+
+    def shift_function(self, n_states: int) -> ca.Function:
+        """``shift_state`` as ``Function([x (5, n_states), obs_prev, obs_next], [x (5, n_states)])``, states as
+        columns."""
+        x = ca.SX.sym("x", NX, n_states)
+        obs_prev, obs_next = ca.SX.sym("obs_prev", self.obs_dim), ca.SX.sym("obs_next", self.obs_dim)
+        dx, dy, dpsi = obs_prev[PREVIEW_START], obs_prev[PREVIEW_START + 1], obs_prev[PREVIEW_START + 2]
+        c, s = ca.cos(dpsi), ca.sin(dpsi)
+        px, py = x[0, :] - dx, x[1, :] - dy
+        turns = ca.floor((x[2, 0] - dpsi - obs_next[2]) / (2 * math.pi) + 0.5)
+        psi = x[2, :] - (dpsi + 2 * math.pi * turns)
+        out = ca.vertcat(c * px + s * py, -s * px + c * py, psi, x[3:, :])
+        return ca.Function("shift_state", [x, obs_prev, obs_next], [out], ["x", "obs_prev", "obs_next"], ["x_shifted"])
+
+    def action_function(self) -> ca.Function:
+        """``action_from_plan`` as ``Function([x0 (5,), u0 (2,)], [action (2,)])``."""
+        p = self.params
+        x0, u0 = ca.SX.sym("x0", NX), ca.SX.sym("u0", NU)
+        action = command_to_action(ca.vertcat(x0[3] + u0[0] * p.dt, x0[4] + u0[1] * p.dt), p)
+        return ca.Function("action_from_plan", [x0, u0], [ca.fmin(ca.fmax(action, -1.0), 1.0)], ["x0", "u0"], ["action"])

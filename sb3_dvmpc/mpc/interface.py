@@ -96,6 +96,19 @@ class PredictionModel(Protocol):
     #     """``rho`` with ``reward(x, u, ref) == -|rho|^2``, or None; absent or None means the MPC uses the
     #     Gauss-Newton form of ``-r = (sqrt(-r))^2`` instead (see ``sb3_dvmpc.mpc.costs``)."""
 
+    # Optional fast path: CasADi forms of the three numpy maps that run on every control step. With all three,
+    # MpcSolver fuses them into its own CasADi calls (the warm start's shift and consistency check, the cold guess
+    # and the action), which cut the Python part of a step from about 0.13 ms to a few tens of microseconds on the
+    # UGV. Each must agree with its numpy counterpart (a test per model); absent, the numpy members are used.
+    # def observation_function(self, horizon: int) -> ca.Function:
+    #     """``split_observation`` as ``Function([obs (obs_dim,)], [x0 (nx,), ref (nr, horizon + 1)])`` (references as
+    #     columns); ``obs_dim`` is read from it, and observations of another length get a ``ValueError``."""
+    # def shift_function(self, n_states: int) -> ca.Function:
+    #     """``shift_state`` as ``Function([x (nx, n_states), obs_prev, obs_next], [x (nx, n_states)])``, states as
+    #     columns."""
+    # def action_function(self) -> ca.Function:
+    #     """``action_from_plan`` as ``Function([x0 (nx,), u0 (nu,)], [action (n_act,)])``."""
+
     # Optional: symmetry maps for replay augmentation. Absent means no augmentation.
     # def mirror_obs(self, obs: np.ndarray) -> np.ndarray: ...
     # def mirror_action(self, action: np.ndarray) -> np.ndarray: ...
@@ -110,3 +123,12 @@ def check_prediction_model(model: Any) -> None:
     ]
     if missing:
         raise TypeError(f"{type(model).__name__} is not a PredictionModel: it lacks {sorted(set(missing))}.")
+
+
+FAST_PATH_MEMBERS: tuple[str, ...] = ("observation_function", "shift_function", "action_function")
+"""The optional CasADi forms of ``split_observation``, ``shift_state`` and ``action_from_plan``."""
+
+
+def has_fast_path(model: Any) -> bool:
+    """True if ``model`` offers all of :data:`FAST_PATH_MEMBERS` (the solver then fuses them into its CasADi calls)."""
+    return all(callable(getattr(model, name, None)) for name in FAST_PATH_MEMBERS)

@@ -172,14 +172,27 @@ def casadi_value(spec: ValueSpec, sym: type = ca.SX) -> ca.Function:
     return ca.Function("V", [s, theta], [casadi_value_expr(spec, s, theta)], ["s", "theta"], ["V"])
 
 
-def _act_derivs(spec: ValueSpec, a: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
-    # Activation, its first and its second derivative, elementwise.
+def _tanh(a: ca.MX) -> ca.MX:
+    # tanh through one exp: CasADi evaluates MX tanh elementwise at about 30 ns an entry on this 2-core VM and exp at
+    # about 13 ns, and the DMPC oracle at N = 20 takes 2 x 64 x 21 of them (that was a third of its time). The form
+    # 1 - 2 / (e^{2a} + 1) saturates cleanly (e^{2a} = inf gives 1) and differs from tanh by a few 1e-16.
+    return 1 - 2 / (ca.exp(2 * a) + 1)
+
+
+def _act_derivs(spec: ValueSpec, a: ca.MX) -> tuple[ca.MX, ca.MX]:
+    # Activation and its first derivative, elementwise.
     if spec.activation == "tanh":
-        h = ca.tanh(a)
-        d1 = 1 - h * h
-        return h, d1, -2 * h * d1
+        h = _tanh(a)
+        return h, 1 - h * h
     sig = 1 / (1 + ca.exp(-a))
-    return _softplus(a), sig, sig * (1 - sig)
+    return _softplus(a), sig
+
+
+def _act_second(spec: ValueSpec, h: ca.MX, d1: ca.MX, h_dot: ca.MX) -> ca.MX:
+    # act''(a) * a_dot, written with h_dot = act'(a) * a_dot: tanh'' = -2 h tanh', softplus'' = sigma (1 - sigma).
+    if spec.activation == "tanh":
+        return -2 * h * h_dot
+    return (1 - d1) * h_dot
 
 
 def _out_derivs(spec: ValueSpec, z: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
@@ -237,7 +250,7 @@ def casadi_value_oracle(
     hvp = direction is not None
     h = s * ca.repmat(inv_scale, 1, m)
     h_dot = direction * ca.repmat(inv_scale, 1, m) if hvp else None
-    d1s, d2s, a_dots = [], [], []
+    d1s, curv_dots = [], []
     for w, b in zip(weights[:-1], biases[:-1], strict=True):
         if hvp:
             # One product for the primal and the tangent columns.
@@ -245,12 +258,11 @@ def casadi_value_oracle(
             a, a_dot = both[:, :m] + ca.repmat(b, 1, m), both[:, m:]
         else:
             a, a_dot = mtimes(w, h) + ca.repmat(b, 1, m), None
-        h, d1, d2 = _act_derivs(spec, a)
+        h, d1 = _act_derivs(spec, a)
         d1s.append(d1)
-        d2s.append(d2)
         if hvp:
-            a_dots.append(a_dot)
             h_dot = d1 * a_dot
+            curv_dots.append(_act_second(spec, h, d1, h_dot))  # act''(a) a_dot, for the backward tangent
     w_out, w_out_t, b_out = weights[-1], weights_t[-1], biases[-1]
     z = mtimes(w_out, h) + ca.repmat(b_out, 1, m)
     v, dv, d2v = _out_derivs(spec, z)
@@ -259,7 +271,7 @@ def casadi_value_oracle(
     g_dot = mtimes(w_out_t, d2v * mtimes(w_out, h_dot)) if hvp else None
     for i in range(len(weights) - 2, -1, -1):
         delta = g * d1s[i]
-        delta_dot = g_dot * d1s[i] + g * d2s[i] * a_dots[i] if hvp else None
+        delta_dot = g_dot * d1s[i] + g * curv_dots[i] if hvp else None
         w_t = weights_t[i]
         if hvp:
             both = mtimes(w_t, ca.horzcat(delta, delta_dot))

@@ -16,7 +16,8 @@ thread is given too, since the machine may be shared and wall-clock p95 then mea
 solver, mode, value, horizon N, SQP iterations per warm step, median and p95 step ms (wall), CPU median and p95 ms,
 mean SQP iterations, failures, tracking RMS (m) and the steps run.
 
-"hpipm (fast)" rows use ``HPIPM_FAST_OPTIONS`` (looser interior-point tolerances).
+"hpipm (fast)" rows use ``HPIPM_FAST_OPTIONS`` (looser interior-point tolerances); "hpipm (u-reg 0.01)" rows add
+``MpcSettings.input_weight = 0.01`` (a small curvature on every input; not a default).
 
 Baseline: CasADi's ipopt on the same OCP (the same RK4 multiple shooting, bounds and exact objective from
 ``CostBuilder.objective``), solved to convergence (tol 1e-8) at every step from the same kind of warm start (the
@@ -153,13 +154,21 @@ def summarise(samples: dict[str, list]) -> dict[str, Any]:
 
 
 def rti_solver(
-    mode: str, qp_solver: str, n: int, iterations: int, fast: bool = False, value: str = "random"
+    mode: str,
+    qp_solver: str,
+    n: int,
+    iterations: int,
+    fast: bool = False,
+    value: str = "random",
+    input_weight: float = 0.0,
 ) -> tuple[Any, dict[str, Any]]:
     """A built RTI solver as ``solve(obs, episode_start)`` and its row's labels."""
     model = _env(n).unwrapped.prediction_model()
     spec, theta = value_weights(model, value)
     qp_options = HPIPM_FAST_OPTIONS if fast else {}
-    settings = MpcSettings(mode=mode, qp_solver=qp_solver, horizon=n, sqp_iterations=iterations, qp_options=qp_options)
+    settings = MpcSettings(
+        mode=mode, qp_solver=qp_solver, horizon=n, sqp_iterations=iterations, qp_options=qp_options, input_weight=input_weight
+    )
     solver = MpcSolver(model, settings, spec)
     solver.set_value_parameters(theta)
 
@@ -169,6 +178,7 @@ def rti_solver(
 
     solve(_env(n).reset(seed=0)[0], True)  # build outside the timing
     label = f"{qp_solver} (fast)" if fast else qp_solver
+    label = f"{label} (u-reg {input_weight:g})" if input_weight > 0 else label
     value = value if mode in ("tdmpc", "dmpc") else "-"
     return solve, {"solver": label, "mode": mode, "value": value, "N": n, "iterations_per_step": iterations}
 
@@ -300,6 +310,12 @@ def main() -> None:
             for n in (10, 20, 40):
                 specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, "value": "fitted"})
             specs.append({"mode": mode, "qp_solver": "hpipm", "n": 20, "iterations": 5, "value": "fitted"})
+            # A small curvature on every input (MpcSettings.input_weight; 0 by default): fewer interior-point
+            # iterations when the value drives the tail inputs into their bounds. Measured, not adopted (it changes
+            # the objective the learning benchmark tuned).
+            for value in ("random", "fitted"):
+                reg = {"value": value, "input_weight": 0.01}
+                specs.append({"mode": mode, "qp_solver": "hpipm", "n": 20, "iterations": 1, **reg})
     built = [rti_solver(**spec) for spec in specs]
     samples: list[dict[str, list] | None] = [None] * len(specs)
     for r in range(rounds):

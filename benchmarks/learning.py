@@ -124,6 +124,8 @@ def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
     t0 = time.perf_counter()
     model.learn(cfg["steps"], callback=curve)
     wall = time.perf_counter() - t0 - curve.eval_time
+    if cfg.get("save_dir"):
+        model.save(Path(cfg["save_dir"]) / f"{cfg['tag']}_seed{seed}.zip")
     episodes = eval_episodes(cfg["n_spread"])
     evals: dict[str, Any] = {}
     for tau in cfg["eval_taus"]:
@@ -249,6 +251,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--curve-every", type=int, default=0, help="curve point every this many steps (0: none)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--tag", default=None, help="name of this run in learning.json (default: the preset)")
+    parser.add_argument("--save-dir", default=None, help="save each seed's model here (for benchmarks/diagnose.py)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON file the run is merged into")
     args = parser.parse_args(argv)
 
@@ -262,6 +265,8 @@ def main(argv: list[str] | None = None) -> None:
         eval=parse_knobs(args.eval),
         n_spread=args.n_spread,
         curve_every=args.curve_every,
+        save_dir=args.save_dir,
+        tag=args.tag or args.preset,
         preset=args.preset,
         command=" ".join(["python benchmarks/learning.py", *(argv if argv is not None else sys.argv[1:])]),
     )

@@ -36,7 +36,8 @@ class DVMPC(OffPolicyAlgorithm):
     what makes the method sample-efficient); ``action_noise`` adds optional exploration. Every ``train_freq`` steps
     the critic takes ``gradient_steps`` Adam steps on
 
-    ``mean((R_n - V(s))^2) + beta * mean(||dV/ds||^2) + weight_decay * ||theta||^2``,
+    ``mean((R_n - V(s))^2) + beta * mean(||dV/ds||^2) + weight_decay * ||theta||^2``
+    (+ the optional off-data prior, see ``value_prior_weight``),
 
     where ``R_n`` is the n-step return of SB3's n-step buffer bootstrapped from the Polyak target
     ``V'``: ``R_n = sum_i gamma^i r_i + gamma^k (1 - terminated) V'(s_k)`` (paper eq. 4). The target is then
@@ -64,6 +65,14 @@ class DVMPC(OffPolicyAlgorithm):
     :param beta: Weight of the Jacobian penalty ``mean(||dV/ds||^2)`` (the paper's gradient regularisation). 0.1 was
         the most reliable TDMPC setting of ``benchmarks/learning.py`` (1e-3 to 1e-2 left seeds below Naive MPC).
     :param weight_decay: Weight lambda of the explicit L2 term ``||theta||^2`` in the loss (the paper's lambda)
+    :param value_prior_weight: Weight of an off-data pessimism term (not in the paper): ``B`` uniform points ``s_off``
+        in the batch's bounding box of value inputs (see ``value_prior_margin``) are pulled towards the batch's
+        lowest n-step target, ``mean((V(s_off) - min R_n)^2)``. Where replay data is dense the TD term outweighs
+        them; off the data V falls towards the worst return, so that a DMPC actor, which plans on the value alone, is
+        not drawn to where the net merely extrapolates. 0 (the default) switches it off; ``benchmarks/learning.py``
+        measured 0.03 for DMPC (see the README) and a loss for TDMPC.
+    :param value_prior_margin: How far the prior's box extends beyond the batch's inputs, as a fraction of their range
+        in every input dimension, >= 0
     :param mirror: Augment the replay samples with the prediction model's symmetry maps (only used when
         ``replay_buffer_class`` is ``None``; no effect if the model has no ``mirror_obs``)
     :param torch_threads: CPU threads torch may use during ``learn()`` (restored afterwards). The critic is tiny, and
@@ -109,6 +118,8 @@ class DVMPC(OffPolicyAlgorithm):
         n_steps: int = 10,
         beta: float = 0.1,
         weight_decay: float = 1e-5,
+        value_prior_weight: float = 0.0,
+        value_prior_margin: float = 0.5,
         mirror: bool = True,
         torch_threads: int | None = 1,
         action_noise: ActionNoise | None = None,
@@ -157,6 +168,8 @@ class DVMPC(OffPolicyAlgorithm):
             "n_steps": isinstance(n_steps, int) and n_steps >= 1,
             "beta": beta >= 0.0,
             "weight_decay": weight_decay >= 0.0,
+            "value_prior_weight": value_prior_weight >= 0.0,
+            "value_prior_margin": value_prior_margin >= 0.0,
             "batch_size": isinstance(batch_size, int) and batch_size >= 1,
             "learning_starts": isinstance(learning_starts, int) and learning_starts >= 0,
         }
@@ -164,10 +177,13 @@ class DVMPC(OffPolicyAlgorithm):
             if not ok:
                 raise ValueError(
                     f"DVMPC {name}={locals()[name]!r} is invalid: gamma and tau in (0, 1], n_steps and batch_size "
-                    "ints >= 1, beta, weight_decay >= 0, learning_starts an int >= 0."
+                    "ints >= 1, beta, weight_decay, value_prior_weight, value_prior_margin >= 0, learning_starts an "
+                    "int >= 0."
                 )
         self.beta = float(beta)
         self.weight_decay = float(weight_decay)
+        self.value_prior_weight = float(value_prior_weight)
+        self.value_prior_margin = float(value_prior_margin)
         self.mirror = bool(mirror)
         if torch_threads is not None and (not isinstance(torch_threads, int) or torch_threads < 1):
             raise ValueError(f"DVMPC torch_threads={torch_threads!r} must be None or an int >= 1.")
@@ -306,11 +322,19 @@ class DVMPC(OffPolicyAlgorithm):
             next_v = self.policy.value_target(self.policy.value_input(data.next_observations))  # (B,)
         return data.rewards.reshape(-1) + discounts.reshape(-1) * (1.0 - data.dones.reshape(-1)) * next_v
 
+    def off_data_inputs(self, s: th.Tensor) -> th.Tensor:
+        """Uniform value inputs ``(B, n_value)`` in the bounding box of the batch's inputs ``s (B, n_value)``, widened by
+        ``value_prior_margin`` times its width on every side (the points of the off-data prior)."""
+        lo, hi = s.min(dim=0).values, s.max(dim=0).values
+        pad = self.value_prior_margin * (hi - lo)
+        return lo - pad + (hi - lo + 2 * pad) * th.rand_like(s)
+
     def critic_loss(self, data: ReplayBufferSamples) -> dict[str, th.Tensor]:
         """The critic's loss on a batch and its parts.
 
         :return: ``loss`` (to minimise), ``mse`` (``mean((R_n - V)^2)``), ``grad_penalty`` (``mean(||dV/ds||^2)``,
-            unweighted), ``l2`` (``||theta||^2``) and ``value_mean``
+            unweighted), ``l2`` (``||theta||^2``), ``prior`` (``mean((V(s_off) - min R_n)^2)``, unweighted; 0 when
+            ``value_prior_weight`` is 0) and ``value_mean``
         """
         target = self.n_step_target(data)
         s = self.policy.value_input(data.observations)
@@ -327,7 +351,21 @@ class DVMPC(OffPolicyAlgorithm):
         l2 = sum(th.sum(p**2) for p in self.policy.value_net.parameters())
         assert isinstance(l2, th.Tensor)
         loss = mse + self.beta * grad_penalty + self.weight_decay * l2
-        return {"loss": loss, "mse": mse, "grad_penalty": grad_penalty, "l2": l2, "value_mean": v.detach().mean()}
+        prior = th.zeros((), device=v.device)
+        if self.value_prior_weight > 0:
+            with th.no_grad():
+                s_off = self.off_data_inputs(s.detach())
+                floor = target.min()
+            prior = th.mean((self.policy.value_net(s_off) - floor) ** 2)
+            loss = loss + self.value_prior_weight * prior
+        return {
+            "loss": loss,
+            "mse": mse,
+            "grad_penalty": grad_penalty,
+            "l2": l2,
+            "prior": prior,
+            "value_mean": v.detach().mean(),
+        }
 
     def train(self, gradient_steps: int, batch_size: int = 128) -> None:
         """Take ``gradient_steps`` critic updates, Polyak-update the target, and pass the new weights to the MPC."""
@@ -351,6 +389,8 @@ class DVMPC(OffPolicyAlgorithm):
             logs["grad_penalty"].append(parts["grad_penalty"].item())
             logs["value_mean"].append(parts["value_mean"].item())
             logs["loss"].append(parts["loss"].item())
+            if self.value_prior_weight > 0:
+                logs.setdefault("value_prior", []).append(parts["prior"].item())
         self.policy.set_training_mode(False)
         try:
             self.policy.sync_mpc()

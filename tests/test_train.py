@@ -91,6 +91,43 @@ def test_loss_is_mse_plus_weighted_penalties():
     np.testing.assert_allclose(parts["loss"].item(), mse.item() + 0.3 * parts["grad_penalty"].item() + 0.01 * l2, rtol=1e-5)
 
 
+def test_off_data_prior_on_a_degenerate_batch_equals_hand_value():
+    # Every stored observation is the same (and not mirrored): the batch's box has zero width, so every off-data point
+    # is that input and the prior is mean((V(s) - min R_n)^2), computable by hand.
+    model = make_model(beta=0.0, weight_decay=0.0, value_prior_weight=0.7, value_prior_margin=0.5, mirror=False)
+    obs = np.full((1, model.observation_space.shape[0]), 0.2, dtype=np.float32)
+    for i in range(8):
+        model.replay_buffer.add(obs, obs, np.zeros((1, 2), np.float32), np.array([-(i + 1) / 10]), np.array([0.0]),
+                                [{"TimeLimit.truncated": False}])  # fmt: skip
+    data = model.replay_buffer._get_samples(np.arange(6))
+    parts = model.critic_loss(data)
+    target = model.n_step_target(data)
+    v = model.policy.value_net(model.policy.value_input(data.observations))
+    expected_prior = th.mean((v - target.min()) ** 2).item()
+    np.testing.assert_allclose(parts["prior"].item(), expected_prior, rtol=1e-6)
+    np.testing.assert_allclose(parts["loss"].item(), parts["mse"].item() + 0.7 * expected_prior, rtol=1e-6)
+    assert expected_prior > 0
+
+
+def test_off_data_points_fill_the_widened_box_and_the_prior_is_off_by_default():
+    model = make_model(value_prior_margin=0.25)
+    s = th.tensor([[0.0, -1.0], [2.0, 1.0], [1.0, 0.0]])
+    th.manual_seed(0)
+    pts = th.cat([model.off_data_inputs(s) for _ in range(400)])  # (1200, 2)
+    lo, hi = th.tensor([-0.5, -1.5]), th.tensor([2.5, 1.5])  # the box [0, 2] x [-1, 1] widened by a quarter of each side
+    assert th.all(pts >= lo) and th.all(pts <= hi)
+    # Uniform: the points reach well beyond the data's own range on both sides of every dimension.
+    assert th.all(pts.min(dim=0).values < lo + 0.05) and th.all(pts.max(dim=0).values > hi - 0.05)
+    fill_by_hand(model, 12)
+    assert model.critic_loss(model.replay_buffer._get_samples(np.arange(4)))["prior"].item() == 0.0
+
+
+@pytest.mark.parametrize("bad", [{"value_prior_weight": -0.1}, {"value_prior_margin": -1.0}])
+def test_bad_prior_arguments_raise(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        make_model(**bad)
+
+
 def test_train_polyak_and_mpc_parameters_equal_torch_weights():
     tau = 0.2
     model = make_model(tau=tau)

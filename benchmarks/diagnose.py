@@ -1,0 +1,147 @@
+"""Diagnostics of a trained DVMPC model: the pictures issue 4 asks for where a learning goal is missed.
+
+Given a model saved by ``benchmarks/learning.py --save-dir`` (or by ``model.save``), it drives one evaluation episode
+and writes to ``--out``:
+
+* ``value_surface.png``: the learned value over ``(x_e, y_e)`` at ``psi_e = 0``, ``v = 0.5 m/s``, ``omega = 0`` (the
+  paper's Figure 3), with the sparse reward's box drawn;
+* ``predictions.png``: the driven path of the control point against the MPC's predicted paths (every ``--every``
+  steps, in the map frame), and the predicted against the realised lateral error along each plan;
+* ``learning_curve.png`` (with ``--results`` and ``--tag``): the evaluation return against env steps for every seed
+  of a ``learning.py`` run made with ``--curve-every``.
+
+Example::
+
+    python benchmarks/learning.py target4 --seeds 1 --curve-every 2000 --save-dir /tmp/t4 --tag t4_diag
+    python benchmarks/diagnose.py /tmp/t4/t4_diag_seed0.zip --reward sparse --path curves --results \\
+        benchmarks/results/learning.json --tag t4_diag --out diag_out
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import matplotlib
+import numpy as np
+from demo import control_point, plot_value
+from evaluation import BOX, ENV_IDS
+
+from sb3_dvmpc import DVMPC
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after choosing the file-only backend)
+
+
+def to_map(plan: np.ndarray, ref_pose: np.ndarray, l: float) -> np.ndarray:  # noqa: E741
+    """Control-point positions ``(N+1, 2)`` in the map frame of MPC states ``(N+1, nx)`` given in the frame of the
+    reference pose ``(3,)`` of the step they were planned at (the UGV prediction model's convention)."""
+    c, s = np.cos(ref_pose[2]), np.sin(ref_pose[2])
+    px = plan[:, 0] + l * np.cos(plan[:, 2])
+    py = plan[:, 1] + l * np.sin(plan[:, 2])
+    return np.stack([ref_pose[0] + c * px - s * py, ref_pose[1] + s * px + c * py], axis=1)
+
+
+def drive(model: DVMPC, reward: str, path: str, tau: float) -> dict[str, Any]:
+    """One fixed-start episode with the model's actor, keeping every plan."""
+    env = gym.make(ENV_IDS[reward], path=path, start="fixed", turn_time_constant=tau)
+    obs, info = env.reset()
+    solver = model.policy.solver
+    poses, refs, plans, y_e, done, k = [info["pose"]], [info["reference_pose"]], [], [info["y_e"]], False, 0
+    while not done:
+        result = solver.step(obs, episode_start=k == 0)
+        plans.append(result.x_plan.copy())
+        obs, _, terminated, truncated, info = env.step(np.clip(result.action, -1, 1))
+        poses.append(info["pose"])
+        refs.append(info["reference_pose"])
+        y_e.append(info["y_e"])
+        done, k = terminated or truncated, k + 1
+    return {"pose": np.array(poses), "ref": np.array(refs), "plans": plans, "y_e": np.array(y_e), "terminated": terminated}
+
+
+def plot_predictions(run: dict[str, Any], l: float, every: int, out: Path, title: str) -> None:  # noqa: E741
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(13, 5))
+    ref, pose = run["ref"], run["pose"]
+    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.5, label="reference")
+    p = control_point(pose, l)
+    ax.plot(p[:, 0], p[:, 1], color="tab:blue", lw=1.5, label="driven")
+    for k in range(0, len(run["plans"]), every):
+        q = to_map(run["plans"][k], ref[k], l)
+        ax.plot(q[:, 0], q[:, 1], color="tab:orange", lw=0.8, alpha=0.8, label="predicted" if k == 0 else None)
+        ax.plot(*q[0], ".", color="tab:orange")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8)
+    # Predicted lateral error of the plan's states against the lateral error the robot then had, along each plan.
+    n = len(run["plans"][0]) - 1
+    for k in range(0, len(run["plans"]), every):
+        plan, ref_k = run["plans"][k], ref[k]
+        q = to_map(plan, ref_k, l)
+        steps = np.arange(k, min(k + n + 1, len(ref)))
+        # Lateral error w.r.t. the reference pose of the step each state belongs to.
+        d = q[: len(steps)] - ref[steps, :2]
+        lat = -np.sin(ref[steps, 2]) * d[:, 0] + np.cos(ref[steps, 2]) * d[:, 1]
+        ax2.plot(steps, lat, color="tab:orange", lw=0.8, label="predicted" if k == 0 else None)
+    ax2.plot(np.arange(len(run["y_e"])), run["y_e"], color="tab:blue", lw=1.5, label="realised")
+    ax2.axhspan(-BOX, BOX, color="tab:green", alpha=0.15, label="sparse reward box")
+    ax2.set_xlabel("step")
+    ax2.set_ylabel("y_e [m]")
+    ax2.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out / "predictions.png", dpi=110)
+    plt.close(fig)
+
+
+def plot_curve(results: Path, tag: str, out: Path) -> None:
+    entry = json.loads(results.read_text())[tag]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for run in entry["runs"]:
+        pts = run["curve"]
+        if pts:
+            ax.plot([p["steps"] for p in pts], [np.mean(p["returns"]) for p in pts], marker="o", label=f"seed {run['seed']}")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("mean evaluation return (fixed starts)")
+    ax.set_title(f"{tag}: learning curves")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "learning_curve.png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("model", type=Path, help="a saved DVMPC .zip")
+    parser.add_argument("--reward", choices=sorted(ENV_IDS), default="dense")
+    parser.add_argument("--path", default="curves", help="evaluation path of the episode")
+    parser.add_argument("--tau", type=float, default=0.6)
+    parser.add_argument("--mode", default=None, help="actor mode (default: the saved one)")
+    parser.add_argument("--every", type=int, default=10, help="draw every this many steps' plan")
+    parser.add_argument("--results", type=Path, default=None, help="learning.json with the run's curves")
+    parser.add_argument("--tag", default=None, help="the run in --results")
+    parser.add_argument("--out", type=Path, default=Path("diag_out"))
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    env = gym.make(ENV_IDS[args.reward], path=args.path, turn_time_constant=args.tau)
+    model = DVMPC.load(args.model, env=env)
+    if args.mode:
+        model.policy.mode = args.mode
+    l = model.policy.prediction_model.params.l  # noqa: E741
+    plot_value(model, args.out)
+    run = drive(model, args.reward, args.path, args.tau)
+    title = f"{args.model.name}: {model.policy.mode} on {args.path}, tau {args.tau}, terminated={run['terminated']}"
+    plot_predictions(run, l, args.every, args.out, title)
+    inside = np.mean(np.abs(run["y_e"]) <= BOX)
+    print(f"{args.path}: {len(run['plans'])} steps, terminated={run['terminated']}, |y_e| <= {BOX} on {inside:.0%} of them")
+    if args.results and args.tag:
+        plot_curve(args.results, args.tag, args.out)
+    print(f"pictures in {args.out}/")
+
+
+if __name__ == "__main__":
+    main()

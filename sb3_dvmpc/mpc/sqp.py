@@ -13,9 +13,9 @@ One control step:
    ``[u0 x1 u1 ... xN]`` that HPIPM needs (``dx0 = 0`` eliminated), solves it with the chosen ``conic`` plugin and
    returns ``w + dw`` and the state appended to the next warm start;
 4. check the return code, the finiteness (one summed number) and the constraint violation of the step (several
-   plugins report success while failing), and fall back to a safe action on any failure: the shifted previous plan's input if there was a
-   consistent one, else ``model.safe_action`` (braking). Failures are counted in ``n_failures`` and drop the warm
-   start.
+   plugins report success while failing), and fall back to a safe action on any failure: the shifted previous plan's
+   input if there was a consistent one, else ``model.safe_action`` (braking). Failures are counted in ``n_failures``
+   and drop the warm start.
 
 Steps 1-2, and the map from the plan to the action, are fused into CasADi calls too when the model offers its
 optional fast path (``observation_function``, ``shift_function``, ``action_function``; see

@@ -14,6 +14,7 @@ Examples (the presets set reward, tau, steps and modes; ``--algo``/``--policy``/
     python benchmarks/learning.py target4                      # sparse reward, DMPC roll-outs, 20,000 steps
     python benchmarks/learning.py target1 --policy sqp_iterations=5 --algo gradient_steps=3 --tag t1_sqp5_g3
     python benchmarks/learning.py target2 --eval reward_weight=1.0 --tag t2_rw1
+    python benchmarks/learning.py target4 --env init_lateral=0.2 --tag t4_narrow   # training starts only
 
 Knob values are parsed as Python literals (``net_arch=[64,64]``, ``mode='dmpc'``).
 """
@@ -42,6 +43,14 @@ from sb3_dvmpc import DVMPC
 RESULTS = Path(__file__).resolve().parent / "results" / "learning.json"
 
 DMPC_R = {"name": "dmpc+reward", "mode": "dmpc", "reward_weight": 1.0}
+SPARSE_ALGO: dict[str, Any] = {"beta": 1e-4, "value_prior_weight": 0.03, "value_prior_margin": 0.25}
+"""Target 4's DVMPC arguments (zoo_configs/dvmpc.yml's sparse entry): a Jacobian penalty scaled to the sparse value's
+size (beta / value_output_scale^2 about 0.1 / 2,500 of the dense default) and the off-data prior; without the prior 5
+of 6 evaluation episodes left the track (seed 0, 10k steps)."""
+SPARSE_POLICY: dict[str, Any] = {"value_output_scale": 50.0, "sqp_iterations": 5, "mu": 1.0, "input_weight": 0.1}
+"""Target 4's policy: the sparse returns reach -25 (outside the box for ever) to -125 (leaving the track), so the
+value's output scale is 50; 5 damped SQP iterations and a small input regulariser keep the plans of a bumpy value
+steady (1 iteration left the track on 4 of 6 episodes at 20k steps)."""
 DMPC = {"name": "dmpc", "mode": "dmpc", "reward_weight": 0.0}
 PRESETS: dict[str, dict[str, Any]] = {
     "target1": {"reward": "dense", "tau": 0.6, "steps": 3_000, "train_mode": "tdmpc", "eval_taus": [0.6],
@@ -51,7 +60,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "target3": {"reward": "dense", "tau": 0.6, "steps": 10_000, "train_mode": "tdmpc", "eval_taus": [0.2, 0.6, 0.8],
                 "controllers": [{"name": "tdmpc", "mode": "tdmpc"}, DMPC_R]},
     "target4": {"reward": "sparse", "tau": 0.6, "steps": 20_000, "train_mode": "dmpc", "eval_taus": [0.6],
-                "controllers": [DMPC]},
+                "controllers": [DMPC], "algo": SPARSE_ALGO, "policy": SPARSE_POLICY},
 }  # fmt: skip
 MIRROR = {"mirror_obs": "ugv_envs.symmetry:mirror_obs", "mirror_action": "ugv_envs.symmetry:mirror_action"}
 ALGO_DEFAULTS: dict[str, Any] = {"replay_buffer_kwargs": MIRROR}
@@ -59,9 +68,11 @@ ALGO_DEFAULTS: dict[str, Any] = {"replay_buffer_kwargs": MIRROR}
 (``--algo mirror=False replay_buffer_kwargs={}`` switches it off)."""
 SOLVER_KEYS: tuple[str, ...] = (
     "horizon", "qp_solver", "qp_options", "sqp_iterations", "cold_start_iterations", "mu", "rk4_substeps",
-    "warm_start_tolerance",
+    "warm_start_tolerance", "input_weight",
 )  # fmt: skip
-"""MPC settings that are the solver's, not the objective's: the same-solver Naive control uses the learned one's."""
+"""MPC settings that are not the value's: the same-solver Naive control runs with the learned controller's. Besides
+the solver's own, ``input_weight`` (a regulariser every mode adds): Naive with ``input_weight=0.01`` alone scores
+0.83, as much as TDMPC trained with it (``t1_iw0.01`` in learning.json)."""
 
 
 def parse_knobs(items: list[str] | None) -> dict[str, Any]:
@@ -93,8 +104,13 @@ class CurveCallback(BaseCallback):
         if self.every > 0 and self.num_timesteps >= self._next:
             self._next += self.every
             t0 = time.perf_counter()
-            policy = eval_copy(self.model, self.controller, self.cfg["eval"])
-            res = evaluate(policy, eval_episodes(0), self.cfg["reward"], self.cfg["tau"])
+            # Building the copy initialises a network from torch's global generator: fork it (and numpy's, which the
+            # replay buffer samples from) so that a curve point leaves the training run exactly as it was.
+            np_state = np.random.get_state()
+            with th.random.fork_rng():
+                policy = eval_copy(self.model, self.controller, self.cfg["eval"])
+                res = evaluate(policy, eval_episodes(0), self.cfg["reward"], self.cfg["tau"])
+            np.random.set_state(np_state)
             self.points.append({"steps": self.num_timesteps, "returns": [r["return"] for r in res]})
             self.eval_time += time.perf_counter() - t0
         return True
@@ -117,7 +133,7 @@ def eval_copy(model: DVMPC, controller: dict[str, Any], overrides: dict[str, Any
 def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
     """One seed: train on random paths, then evaluate every (controller, tau)."""
     th.set_num_threads(1)
-    env = gym.make(ENV_IDS[cfg["reward"]], path="random", turn_time_constant=cfg["tau"])
+    env = gym.make(ENV_IDS[cfg["reward"]], **{**cfg.get("env", {}), "path": "random", "turn_time_constant": cfg["tau"]})
     policy_kwargs = {**cfg["policy"], "mode": cfg["train_mode"]}
     model = DVMPC("MpcPolicy", env, seed=seed, policy_kwargs=policy_kwargs, **cfg["algo"])
     curve = CurveCallback(cfg["curve_every"], cfg, cfg["controllers"][0])
@@ -216,7 +232,7 @@ def print_table(tag: str, cfg: dict[str, Any], summary: dict[str, Any], base: di
                 eval_episodes(cfg["n_spread"])]  # fmt: skip
     print(f"\n== {tag}: reward={cfg['reward']} tau={cfg['tau']} steps={cfg['steps']} train_mode={cfg['train_mode']} "
           f"seeds={cfg['seeds']}")  # fmt: skip
-    print(f"   algo={cfg['algo']} policy={cfg['policy']} eval={cfg['eval']}")
+    print(f"   algo={cfg['algo']} policy={cfg['policy']} eval={cfg['eval']} train env={cfg.get('env', {})}")
     print(f"   train wall {summary['wall_s_mean']:.1f} +- {summary['wall_s_std']:.1f} s, {summary['env_steps']} env steps, "
           f"{summary['updates']} updates, {summary['train_failures']} MPC failures in training")  # fmt: skip
     print(f"{'controller':<22}{'score':>14}" + "".join(f"{e:>13}" for e in episodes) + f"{'term':>6}")
@@ -245,6 +261,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--train-mode", default=None, help="actor of the training roll-outs (preset's if omitted)")
     parser.add_argument("--algo", nargs="*", help="DVMPC constructor knobs, key=value")
     parser.add_argument("--policy", nargs="*", help="policy_kwargs (MPC settings, value net), key=value")
+    parser.add_argument("--env", nargs="*", help="training env arguments, key=value (e.g. init_lateral=0.2)")
     parser.add_argument("--eval", nargs="*", help="MPC settings for every evaluation controller, key=value")
     parser.add_argument("--controllers", default=None, help='JSON list, e.g. \'[{"name": "t", "mode": "tdmpc"}]\'')
     parser.add_argument("--n-spread", type=int, default=2, help="seeded spread starts per evaluation path")
@@ -260,9 +277,10 @@ def main(argv: list[str] | None = None) -> None:
         steps=args.steps or cfg["steps"],
         tau=args.tau if args.tau is not None else cfg["tau"],
         seeds=args.seeds,
-        algo={**ALGO_DEFAULTS, **parse_knobs(args.algo)},
-        policy=parse_knobs(args.policy),
+        algo={**ALGO_DEFAULTS, **cfg.get("algo", {}), **parse_knobs(args.algo)},
+        policy={**cfg.get("policy", {}), **parse_knobs(args.policy)},
         eval=parse_knobs(args.eval),
+        env=parse_knobs(args.env),
         n_spread=args.n_spread,
         curve_every=args.curve_every,
         save_dir=args.save_dir,

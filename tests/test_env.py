@@ -9,9 +9,10 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-import ugv_envs
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import ugv_envs
 from ugv_envs.frenet import CMD_SLICE, PREVIEW_START, preview_view
 from ugv_envs.paths import PATH_NAMES
 from ugv_envs.tracking_env import UGVPathTrackingEnv

@@ -5,6 +5,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+
 from ugv_envs import model
 from ugv_envs.model import UnicycleParams
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+
 from ugv_envs.paths import make_path
 from ugv_envs.symmetry import mirror_action, mirror_error_state, mirror_obs
 from ugv_envs.tracking_env import UGVPathTrackingEnv

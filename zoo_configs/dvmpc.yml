@@ -16,7 +16,7 @@ UGV/PathTracking-v0:
   n_steps: 10                  # n of the n-step target R^(n) (paper eq. 4), from SB3's NStepReplayBuffer
   batch_size: 128              # minibatch M before mirror augmentation (the augmented batch has 2 M samples)
   train_freq: 1                # Z: train the critic every Z env steps (Algorithm 1, "if mod(t, Z) = 0")
-  gradient_steps: 3            # critic updates per training: the paper's 10,000 updates over ~3,000 samples
+  gradient_steps: 1            # critic updates per training (the paper: ~10,000 over ~3,000 samples; 3 here scored 0.01 vs 0.26)
   tau: 0.005                   # Polyak coefficient of the target critic: theta' <- (1 - tau) theta' + tau theta
   learning_rate: 1.0e-3        # Adam step size of the critic
   beta: 0.1                    # weight of the Jacobian penalty beta * mean(||dV/ds||^2) (Section 3.1); 0.1 measured best for TDMPC
@@ -44,10 +44,12 @@ UGV/PathTrackingSparse-v0:
   n_steps: 10                  # n of the n-step target R^(n) (paper eq. 4)
   batch_size: 128              # minibatch M before mirror augmentation
   train_freq: 1                # Z: train the critic every Z env steps
-  gradient_steps: 3            # critic updates per training
+  gradient_steps: 1            # critic updates per training (what benchmarks/learning.py target4 measured)
   tau: 0.005                   # Polyak coefficient of the target critic
   learning_rate: 1.0e-3        # Adam step size of the critic
-  beta: 0.1                    # weight of the Jacobian penalty
+  beta: 1.0e-4                 # Jacobian penalty, scaled to the sparse value's size (returns -25 to -125, output scale 50)
+  value_prior_weight: 0.03     # off-data prior (not in the paper): V pulled to the worst target off the replay data
+  value_prior_margin: 0.25     # ... on points up to a quarter of the data's range beyond it; without it DMPC left the track
   weight_decay: 1.0e-5         # lambda of the L2 term in the critic's loss
   learning_starts: 100         # env steps (driven by the MPC) before the first critic update
   buffer_size: 20000           # replay capacity in transitions: the whole run fits
@@ -56,9 +58,11 @@ UGV/PathTrackingSparse-v0:
         mode="dmpc",           # actor: value as stage (Lie derivative) and terminal cost (DMPC); no reward needed
         horizon=20,            # MPC horizon N in steps of dt = 0.1 s
         qp_solver="hpipm",     # CasADi conic plugin for the SQP's QPs
-        sqp_iterations=1,      # SQP iterations per control step (real-time iteration)
-        mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian
+        sqp_iterations=5,      # SQP iterations per control step: one (RTI) left the track with this bumpy value
+        mu=1.0,                # strong Levenberg-Marquardt damping, with the 5 iterations (benchmarks/learning.py target4)
+        input_weight=0.1,      # small regulariser on the accelerations: anchors the plan where the value is flat
         net_arch=[64, 64],     # hidden layers of the value MLP
+        value_output_scale=50.0,  # the value's output scale: the sparse returns reach -25 to -125
     )
   replay_buffer_kwargs:        # the paper's symmetry augmentation
     mirror_obs: "ugv_envs.symmetry:mirror_obs"        # observation mirror

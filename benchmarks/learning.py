@@ -43,10 +43,12 @@ from sb3_dvmpc import DVMPC
 RESULTS = Path(__file__).resolve().parent / "results" / "learning.json"
 
 DMPC_R = {"name": "dmpc+reward", "mode": "dmpc", "reward_weight": 1.0}
-SPARSE_ALGO: dict[str, Any] = {"beta": 1e-4, "value_prior_weight": 0.03, "value_prior_margin": 0.25}
-"""Target 4's DVMPC arguments (zoo_configs/dvmpc.yml's sparse entry): a Jacobian penalty scaled to the sparse value's
-size (beta / value_output_scale^2 about 0.1 / 2,500 of the dense default) and the off-data prior; without the prior 5
-of 6 evaluation episodes left the track (seed 0, 10k steps)."""
+SPARSE_ALGO: dict[str, Any] = {"gamma": 0.95, "beta": 1e-4, "value_prior_weight": 0.03, "value_prior_margin": 0.25}
+"""Target 4's DVMPC arguments (zoo_configs/dvmpc.yml's sparse entry): gamma 0.95 (at 0.98 the value of staying
+outside the box, -0.5 / (1 - gamma), flattened the value into a plateau without a peak at the box in 3 of 5 seeds:
+20-35% of the steps inside it against 75-92% at 0.95), a Jacobian penalty scaled to the sparse value's size
+(beta / value_output_scale^2 about 0.1 / 2,500 of the dense default) and the off-data prior (without it 5 of 6
+evaluation episodes left the track; seed 0, 10k steps)."""
 SPARSE_POLICY: dict[str, Any] = {"value_output_scale": 50.0, "sqp_iterations": 5, "mu": 1.0, "input_weight": 0.1}
 """Target 4's policy: the sparse returns reach -25 (outside the box for ever) to -125 (leaving the track), so the
 value's output scale is 50; 5 damped SQP iterations and a small input regulariser keep the plans of a bumpy value

@@ -40,7 +40,7 @@ UGV/PathTracking-v0:
 UGV/PathTrackingSparse-v0:
   n_timesteps: 20000           # env steps; sparse training takes longer (the paper: < 45 min on the robot)
   policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target
-  gamma: 0.98                  # discount of the n-step targets and of the MPC's stages
+  gamma: 0.95                  # discount of the n-step targets and of the MPC's stages (0.98: 20-35% in the box, 0.95: 75-92%)
   n_steps: 10                  # n of the n-step target R^(n) (paper eq. 4)
   batch_size: 128              # minibatch M before mirror augmentation
   train_freq: 1                # Z: train the critic every Z env steps

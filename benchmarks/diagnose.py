@@ -68,8 +68,9 @@ def plot_predictions(run: dict[str, Any], l: float, every: int, out: Path, title
     ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.5, label="reference")
     p = control_point(pose, l)
     ax.plot(p[:, 0], p[:, 1], color="tab:blue", lw=1.5, label="driven")
-    for k in range(0, len(run["plans"]), every):
-        q = to_map(run["plans"][k], ref[k], l)
+    shown = range(0, len(run["plans"]), every)
+    mapped = {k: to_map(run["plans"][k], ref[k], l) for k in shown}  # (N+1, 2) each
+    for k, q in mapped.items():
         ax.plot(q[:, 0], q[:, 1], color="tab:orange", lw=0.8, alpha=0.8, label="predicted" if k == 0 else None)
         ax.plot(*q[0], ".", color="tab:orange")
     ax.set_aspect("equal", adjustable="datalim")
@@ -78,9 +79,7 @@ def plot_predictions(run: dict[str, Any], l: float, every: int, out: Path, title
     ax.legend(fontsize=8)
     # Predicted lateral error of the plan's states against the lateral error the robot then had, along each plan.
     n = len(run["plans"][0]) - 1
-    for k in range(0, len(run["plans"]), every):
-        plan, ref_k = run["plans"][k], ref[k]
-        q = to_map(plan, ref_k, l)
+    for k, q in mapped.items():
         steps = np.arange(k, min(k + n + 1, len(ref)))
         # Lateral error w.r.t. the reference pose of the step each state belongs to.
         d = q[: len(steps)] - ref[steps, :2]

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from sb3_dvmpc.mpc import QP_SOLVERS, CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec, flat_parameters
+from sb3_dvmpc.mpc import QP_SOLVERS, CostBuilder, MpcResult, MpcSettings, MpcSolver, ValueNet, ValueSpec, flat_parameters
 from ugv_envs.prediction import UGVPredictionModel
 
 SPEC = ValueSpec(5, (64, 64), input_scale=UGVPredictionModel.value_input_scale, output_scale=2.0)
@@ -32,6 +32,16 @@ def _solver(mode: str = "tdmpc", **kwargs: Any) -> MpcSolver:
     solver = MpcSolver(UGVPredictionModel(), MpcSettings(mode=mode, **kwargs), SPEC)
     solver.set_value_parameters(_theta())
     return solver
+
+
+def _drive(solver: MpcSolver, steps: int, path: str = "curves") -> tuple[np.ndarray, MpcResult]:
+    """Run ``solver`` in closed loop from a fixed start; the observation after ``steps`` steps and the last result."""
+    env = _env(path=path)
+    obs, _ = env.reset(seed=0)
+    for k in range(steps):
+        result = solver.step(obs, episode_start=k == 0)
+        obs, *_ = env.step(result.action)
+    return obs, result
 
 
 def _check_plan(model: UGVPredictionModel, x_plan: np.ndarray, u_plan: np.ndarray, n: int) -> None:
@@ -279,11 +289,7 @@ def test_warm_starts_are_per_env_and_dropped_at_episode_start() -> None:
 def test_cold_start_matches_a_warm_rti_step() -> None:
     """cold_start_iterations are enough: a cold start on a closed-loop state plans as the warm RTI step does."""
     solver = _solver("tdmpc")
-    env = _env(path="curves")
-    obs, _ = env.reset(seed=0)
-    for k in range(40):
-        warm = solver.step(obs, episode_start=k == 0)
-        obs, *_ = env.step(warm.action)
+    obs, _ = _drive(solver, 40)
     warm = solver.step(obs)
     cold = _solver("tdmpc").step(obs)
     assert warm.warm_started and not cold.warm_started
@@ -292,11 +298,7 @@ def test_cold_start_matches_a_warm_rti_step() -> None:
 
 def test_a_failed_warm_step_falls_back_to_the_shifted_plan() -> None:
     solver = _solver("tdmpc")
-    env = _env(path="curves")
-    obs, _ = env.reset(seed=0)
-    for k in range(5):
-        previous = solver.step(obs, episode_start=k == 0)
-        obs, *_ = env.step(previous.action)
+    obs, previous = _drive(solver, 5)
     solver._steps["tdmpc"].theta[0] = np.nan  # a poisoned weight (set_value_parameters refuses it)
     result = solver.step(obs)
     assert result.warm_started and not result.success and solver.n_failures == 1

@@ -382,11 +382,33 @@ def test_new_weights_change_the_plan_without_rebuilding() -> None:
         ("mu", 0.0, "> 0"),
         ("gamma", 1.5, r"\(0, 1\]"),
         ("reward_weight", -1.0, ">= 0"),
+        ("input_damping", -0.1, ">= 0"),
     ],
 )
 def test_bad_settings_name_the_allowed_values(field: str, value: Any, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         replace(MpcSettings(), **{field: value})
+
+
+@pytest.mark.parametrize("mode", ["naive", "tdmpc", "dmpc"])
+def test_input_damping_adds_to_the_input_diagonal_only(mode: str) -> None:
+    # Levenberg-Marquardt damping changes the QP's Hessian, never its gradient or the objective.
+    model = UGVPredictionModel()
+    nx, nu, n = model.nx, model.nu, 6
+    rng = np.random.default_rng(0)
+    point = [rng.normal(size=n * (nx + nu) + nx) * 0.3, rng.normal(size=nx) * 0.3, rng.normal(size=(3, n + 1)) * 0.3]
+
+    def qp(damping: float) -> list[np.ndarray]:
+        solver = MpcSolver(model, MpcSettings(mode=mode, horizon=n, input_damping=damping), SPEC)
+        return [np.array(out) for out in solver.build_qp_data_function()(*point, _theta())]
+
+    plain, damped = qp(0.0), qp(0.25)
+    expected = np.zeros(n * (nx + nu) + nx)
+    for k in range(n):
+        expected[k * (nx + nu) + nx : (k + 1) * (nx + nu)] = 0.25  # the inputs of stage k in [x0 u0 x1 u1 ... xN]
+    np.testing.assert_allclose(damped[0] - plain[0], np.diag(expected), atol=1e-12)
+    for before, after in zip(plain[1:], damped[1:], strict=True):  # g, a, gap, lbx, ubx, cost
+        np.testing.assert_array_equal(before, after)
 
 
 def test_horizon_beyond_the_preview_is_refused() -> None:

@@ -14,7 +14,9 @@ MODES: tuple[str, ...] = ("naive", "expert", "tdmpc", "dmpc")
 VALUE_MODES: tuple[str, ...] = ("tdmpc", "dmpc")
 """Modes whose cost contains the learned value."""
 QP_SOLVERS: tuple[str, ...] = ("hpipm", "qpoases", "osqp", "piqp", "proxqp", "daqp")
-"""CasADi ``conic`` plugins that pass this package's tests (``hpipm`` exploits the OCP structure)."""
+"""CasADi ``conic`` plugins that pass this package's tests (``hpipm`` exploits the OCP structure). In the closed loops
+of ``benchmarks/mpc_speed.py`` every other plugin was 2-6x slower than ``hpipm``, and ``proxqp``'s answers to DMPC's
+QPs broke the bounds by about 1e-3 in most steps (each one a counted failure with a safe action)."""
 VALUE_CURVATURES: tuple[str, ...] = ("gauss_newton", "outer_product")
 """How the QP approximates the Hessian of the terminal value term ``c = -w gamma^N V``.
 
@@ -61,6 +63,15 @@ class MpcSettings:
     """Hessian approximation of the terminal value term, one of ``VALUE_CURVATURES``."""
     value_curvature_floor: float = 0.05
     """Floor ``eps`` in ``max(c, eps)`` of the Gauss-Newton value curvature, > 0 (bounds the curvature near V = 0)."""
+    input_damping: float = 0.0
+    """Extra Levenberg-Marquardt damping on every stage's input (added to ``mu`` there), in every mode, >= 0.
+
+    It changes the QP's Hessian only, not the objective or the SQP's fixed point, but it does change the RTI closed
+    loop, whose one step per sample it damps. In tdmpc and dmpc the terminal value gives the tail inputs almost no
+    curvature: undamped, their RTI step jumps between the input bounds at every sample and HPIPM needs about 6
+    interior-point iterations instead of 2 (``benchmarks/mpc_speed.py``, rows "damp"). Not the default yet: at
+    tau = 0.6 it also changed the classical controllers (0.03: Naive's return over the four paths -60 -> -25,
+    Expert's -5.4 -> -5.8), so the learning benchmark has to be rerun with it first."""
     input_weight: float = 0.0
     """Optional regulariser ``input_weight * |u_k|^2`` on every stage's input in every mode, >= 0 (e.g. to anchor
     DMPC on sparse rewards)."""
@@ -97,7 +108,7 @@ class MpcSettings:
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"MpcSettings.{name}={value!r} must be an int >= {low}.")
         positive = ("mu", "value_curvature_floor", "warm_start_tolerance")
-        nonnegative = ("reward_weight", "terminal_value_weight", "input_weight")
+        nonnegative = ("reward_weight", "terminal_value_weight", "input_weight", "input_damping")
         for name in (*positive, *nonnegative):
             value = getattr(self, name)
             ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)

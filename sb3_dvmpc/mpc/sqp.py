@@ -9,8 +9,9 @@ One control step:
 3. per SQP iteration, one call of a single fused CasADi function through its buffer API (Python adds about a
    microsecond): it evaluates the value network once for every stage that needs it (a batched matrix "oracle":
    value, gradient and, for dmpc, Hessian-vector products), linearises the multiple-shooting RK4 dynamics and the
-   costs into the Gauss-Newton QP (:mod:`sb3_dvmpc.mpc.costs` plus ``mu * I``) in the interleaved variables
-   ``[u0 x1 u1 ... xN]`` that HPIPM needs (``dx0 = 0`` eliminated), solves it with the chosen ``conic`` plugin and
+   costs into the Gauss-Newton QP (:mod:`sb3_dvmpc.mpc.costs` plus the damping ``mu * I``, and ``input_damping``
+   on the inputs) in the interleaved variables ``[u0 x1 u1 ... xN]`` that HPIPM needs (``dx0 = 0`` eliminated),
+   solves it with the chosen ``conic`` plugin and
    returns ``w + dw`` and the state appended to the next warm start;
 4. check the return code, the finiteness (one summed number) and the constraint violation of the step (several
    plugins report success while failing), and fall back to a safe action on any failure: the shifted previous plan's
@@ -421,7 +422,10 @@ class MpcSolver:
             cost += c
             g_blocks.append(g)
             h_blocks.append(h)
-        hess = ca.diagcat(*h_blocks) + settings.mu * ca.SX.eye(nw - first)
+        damp = np.full(nw, settings.mu)
+        for k in range(n):
+            damp[k * nz + nx : (k + 1) * nz] += settings.input_damping
+        hess = ca.diagcat(*h_blocks) + ca.diag(ca.DM(damp[first:]))
         grad = ca.vertcat(*g_blocks)
         # Gap rows A_k dx_k + B_k du_k - dx_{k+1} = -(F(x_k, u_k) - x_{k+1}), in HPIPM's block layout.
         rows = []

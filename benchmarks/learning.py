@@ -70,11 +70,12 @@ ALGO_DEFAULTS: dict[str, Any] = {"replay_buffer_kwargs": MIRROR}
 (``--algo mirror=False replay_buffer_kwargs={}`` switches it off)."""
 SOLVER_KEYS: tuple[str, ...] = (
     "horizon", "qp_solver", "qp_options", "sqp_iterations", "cold_start_iterations", "mu", "rk4_substeps",
-    "warm_start_tolerance", "input_weight",
+    "warm_start_tolerance", "input_weight", "input_damping",
 )  # fmt: skip
 """MPC settings that are not the value's: the same-solver Naive control runs with the learned controller's. Besides
 the solver's own, ``input_weight`` (a regulariser every mode adds): Naive with ``input_weight=0.01`` alone scores
-0.83, as much as TDMPC trained with it (``t1_iw0.01`` in learning.json)."""
+0.83, as much as TDMPC trained with it (``t1_iw0.01`` in learning.json); and ``input_damping``, which changes no
+objective but the RTI step (Naive with 0.03 returned -25 instead of -60 over the four paths at tau = 0.6)."""
 
 
 def parse_knobs(items: list[str] | None) -> dict[str, Any]:

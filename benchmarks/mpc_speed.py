@@ -2,7 +2,8 @@
 
 Every row is a closed loop on the "curves" path at tau = 0 (an ideal turn response): 3 rounds of 100 control steps,
 interleaved over all rows so that they share the machine's load (episodes are restarted if they end early: with a
-random value the value modes may leave the track); qpOASES rows run one round. The value is a 2x64 tanh MLP,
+random value the value modes may leave the track); qpOASES rows and those of the other offered plugins (OSQP,
+PIQP, DAQP, ProxQP, at N = 20) run one round. The value is a 2x64 tanh MLP,
 in two versions (column "value"):
 
 * ``random``: fixed-seed random weights (the worst case for the QP: its gradient drives the tail of the plan into
@@ -14,10 +15,13 @@ in two versions (column "value"):
 The time is that of the whole ``MpcSolver.step`` call, Python included (wall clock; the CPU time of the calling
 thread is given too, since the machine may be shared and wall-clock p95 then measures preemption). Columns: QP
 solver, mode, value, horizon N, SQP iterations per warm step, median and p95 step ms (wall), CPU median and p95 ms,
-mean SQP iterations, failures, tracking RMS (m) and the steps run.
+the p95 of the warm-started (RTI) steps alone and the share of cold starts (episode starts and inconsistent plans,
+which run ``cold_start_iterations`` SQP iterations), mean SQP iterations, failures, tracking RMS (m).
 
 "hpipm (fast)" rows use ``HPIPM_FAST_OPTIONS`` (looser interior-point tolerances); "hpipm (u-reg 0.01)" rows add
-``MpcSettings.input_weight = 0.01`` (a small curvature on every input; not a default).
+``MpcSettings.input_weight = 0.01`` (a small curvature on every input; not a default); "hpipm (damp 0.03)" rows set
+``MpcSettings.input_damping = 0.03`` (Levenberg-Marquardt damping on the inputs: the objective is unchanged, the
+RTI step is damped; not a default either, see its docstring).
 
 Baseline: CasADi's ipopt on the same OCP (the same RK4 multiple shooting, bounds and exact objective from
 ``CostBuilder.objective``), solved to convergence (tol 1e-8) at every step from the same kind of warm start (the
@@ -46,6 +50,8 @@ from sb3_dvmpc.mpc import HPIPM_FAST_OPTIONS, CostBuilder, MpcSettings, MpcSolve
 from ugv_envs.prediction import UGVPredictionModel
 
 RESULTS = Path(__file__).resolve().parent / "results" / "mpc_speed.json"
+DAMPING = 0.03
+"""``MpcSettings.input_damping`` of the "damp" rows."""
 MODES = ("naive", "expert", "tdmpc", "dmpc")
 
 
@@ -118,19 +124,20 @@ def _env(n: int) -> gym.Env:
 
 
 def closed_loop(solve: Any, n: int, steps: int, samples: dict[str, list] | None = None) -> dict[str, list]:
-    """Run ``solve(obs, episode_start) -> (action, iterations, success)`` for ``steps`` steps from the same start;
-    time every call and append the samples to ``samples`` (a new dict if None)."""
-    samples = samples if samples is not None else {k: [] for k in ("wall", "cpu", "iters", "errors", "failures")}
+    """Run ``solve(obs, episode_start) -> (action, iterations, success, warm_started)`` for ``steps`` steps from the
+    same start; time every call and append the samples to ``samples`` (a new dict if None)."""
+    samples = samples if samples is not None else {k: [] for k in ("wall", "cpu", "iters", "errors", "failures", "warm")}
     env = _env(n)
     obs, _ = env.reset(seed=0)
     start = True
     for _ in range(steps):
         t0, c0 = time.perf_counter(), time.thread_time()
-        action, iterations, success = solve(obs, start)
+        action, iterations, success, warm = solve(obs, start)
         samples["cpu"].append(time.thread_time() - c0)
         samples["wall"].append(time.perf_counter() - t0)
         samples["iters"].append(iterations)
         samples["failures"].append(not success)
+        samples["warm"].append(warm)
         obs, _, terminated, truncated, info = env.step(action)
         samples["errors"].append(info["tracking_error"])
         start = terminated or truncated
@@ -140,12 +147,16 @@ def closed_loop(solve: Any, n: int, steps: int, samples: dict[str, list] | None 
 
 
 def summarise(samples: dict[str, list]) -> dict[str, Any]:
-    wall, cpu = np.array(samples["wall"]), np.array(samples["cpu"])
+    wall, cpu, warm = np.array(samples["wall"]), np.array(samples["cpu"]), np.array(samples["warm"], dtype=bool)
     return {
         "median_ms": float(np.median(wall) * 1e3),
         "p95_ms": float(np.percentile(wall, 95) * 1e3),
         "cpu_median_ms": float(np.median(cpu) * 1e3),
         "cpu_p95_ms": float(np.percentile(cpu, 95) * 1e3),
+        # Cold starts (episode starts, and steps after a plan became inconsistent) run cold_start_iterations SQP
+        # iterations: the p95 of the warm (RTI) steps alone, and their share.
+        "warm_p95_ms": float(np.percentile(wall[warm], 95) * 1e3) if warm.any() else float("nan"),
+        "cold_share": float(1 - warm.mean()),
         "sqp_iterations": float(np.mean(samples["iters"])),
         "failures": int(np.sum(samples["failures"])),
         "tracking_rms": float(np.sqrt(np.mean(np.square(samples["errors"])))),
@@ -161,24 +172,32 @@ def rti_solver(
     fast: bool = False,
     value: str = "random",
     input_weight: float = 0.0,
+    input_damping: float = 0.0,
 ) -> tuple[Any, dict[str, Any]]:
     """A built RTI solver as ``solve(obs, episode_start)`` and its row's labels."""
     model = _env(n).unwrapped.prediction_model()
     spec, theta = value_weights(model, value)
     qp_options = HPIPM_FAST_OPTIONS if fast else {}
     settings = MpcSettings(
-        mode=mode, qp_solver=qp_solver, horizon=n, sqp_iterations=iterations, qp_options=qp_options, input_weight=input_weight
+        mode=mode,
+        qp_solver=qp_solver,
+        horizon=n,
+        sqp_iterations=iterations,
+        qp_options=qp_options,
+        input_weight=input_weight,
+        input_damping=input_damping,
     )
     solver = MpcSolver(model, settings, spec)
     solver.set_value_parameters(theta)
 
-    def solve(obs: np.ndarray, start: bool) -> tuple[np.ndarray, int, bool]:
+    def solve(obs: np.ndarray, start: bool) -> tuple[np.ndarray, int, bool, bool]:
         r = solver.step(obs, episode_start=start)
-        return r.action, r.iterations, r.success
+        return r.action, r.iterations, r.success, r.warm_started
 
     solve(_env(n).reset(seed=0)[0], True)  # build outside the timing
     label = f"{qp_solver} (fast)" if fast else qp_solver
     label = f"{label} (u-reg {input_weight:g})" if input_weight > 0 else label
+    label = f"{label} (damp {input_damping:g})" if input_damping > 0 else label
     value = value if mode in ("tdmpc", "dmpc") else "-"
     return solve, {"solver": label, "mode": mode, "value": value, "N": n, "iterations_per_step": iterations}
 
@@ -218,7 +237,7 @@ class IpoptMpc:
         self.solver = solver
         self.prev: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
-    def __call__(self, obs: np.ndarray, start: bool) -> tuple[np.ndarray, int, bool]:
+    def __call__(self, obs: np.ndarray, start: bool) -> tuple[np.ndarray, int, bool, bool]:
         m, n = self.model, self.n
         nx, nu = m.nx, m.nu
         x0, ref = m.split_observation(obs, n)
@@ -237,8 +256,9 @@ class IpoptMpc:
         wv = np.array(sol["x"]).ravel()
         zz = wv[: n * (nx + nu)].reshape(n, nx + nu)
         x_plan, u_plan = np.vstack([zz[:, :nx], wv[None, n * (nx + nu) :]]), zz[:, nx:]
+        warm = not (start or self.prev is None)
         self.prev = (x_plan, u_plan, obs.copy(), (sol["lam_g"], sol["lam_x"]))
-        return m.action_from_plan(x0, u_plan[0]), int(stats["iter_count"]), bool(stats["success"])
+        return m.action_from_plan(x0, u_plan[0]), int(stats["iter_count"]), bool(stats["success"]), warm
 
 
 def ipopt_row(mode: str, n: int, steps: int) -> dict[str, Any]:
@@ -283,7 +303,7 @@ def main() -> None:
     rows = []
     header = (
         f"{'solver':18s} {'mode':7s} {'value':7s} {'N':>3s} {'it':>3s} {'median':>8s} {'p95':>8s} {'cpu':>8s} "
-        f"{'cpu p95':>8s} {'SQP it':>6s} {'fail':>4s} {'RMS m':>7s}"
+        f"{'cpu p95':>8s} {'warm p95':>8s} {'cold%':>5s} {'SQP it':>6s} {'fail':>4s} {'RMS m':>7s}"
     )
     print(header)
 
@@ -292,7 +312,8 @@ def main() -> None:
         it = "-" if row["iterations_per_step"] is None else str(row["iterations_per_step"])
         print(
             f"{row['solver']:18s} {row['mode']:7s} {row['value']:7s} {row['N']:3d} {it:>3s} {row['median_ms']:8.3f} "
-            f"{row['p95_ms']:8.3f} {row['cpu_median_ms']:8.3f} {row['cpu_p95_ms']:8.3f} {row['sqp_iterations']:6.2f} "
+            f"{row['p95_ms']:8.3f} {row['cpu_median_ms']:8.3f} {row['cpu_p95_ms']:8.3f} {row['warm_p95_ms']:8.3f} "
+            f"{100 * row['cold_share']:5.1f} {row['sqp_iterations']:6.2f} "
             f"{row['failures']:4d} {row['tracking_rms']:7.4f}",
             flush=True,
         )
@@ -316,6 +337,15 @@ def main() -> None:
             for value in ("random", "fitted"):
                 reg = {"value": value, "input_weight": 0.01}
                 specs.append({"mode": mode, "qp_solver": "hpipm", "n": 20, "iterations": 1, **reg})
+        # Extra Levenberg-Marquardt damping on the inputs (MpcSettings.input_damping; 0 by default): the objective is
+        # unchanged, the RTI step is damped, and the tail inputs stop jumping between their bounds.
+        for value in ("random", "fitted") if mode in ("tdmpc", "dmpc") else ("random",):
+            for n in (10, 20, 40) if value == "fitted" else (20,):
+                damp = {"value": value, "input_damping": DAMPING}
+                specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, **damp})
+    # The other offered plugins, at N = 20 (one round): speed, and how often their answer fails our own check.
+    for qp_solver in ("osqp", "piqp", "daqp", "proxqp"):
+        specs += [{"mode": mode, "qp_solver": qp_solver, "n": 20, "iterations": 1} for mode in MODES]
     built = [rti_solver(**spec) for spec in specs]
     samples: list[dict[str, list] | None] = [None] * len(specs)
     for r in range(rounds):
@@ -347,6 +377,8 @@ def main() -> None:
             "hpipm_N20_median_ms": rti["median_ms"],
             "hpipm_N20_p95_over_median": rti["p95_ms"] / rti["median_ms"],
             "hpipm_N20_cpu_p95_over_median": rti["cpu_p95_ms"] / rti["cpu_median_ms"],
+            "hpipm_N20_warm_p95_over_median": rti["warm_p95_ms"] / rti["median_ms"],
+            "hpipm_N20_cold_share": rti["cold_share"],
             "ipopt_over_rti": find(mode, "ipopt (converged)", 20, None)["median_ms"] / rti["median_ms"],
             "hpipm_N40_over_N10": find(mode, "hpipm", 40)["median_ms"] / find(mode, "hpipm", 10)["median_ms"],
             "ms_per_extra_iteration": (find(mode, "hpipm", 20, 5)["median_ms"] - rti["median_ms"]) / 4,
@@ -364,6 +396,21 @@ def main() -> None:
                 "ms_per_extra_iteration": (find(mode, "hpipm", 20, 5, value="fitted")["median_ms"] - fit["median_ms"]) / 4,
                 "tracking_rms": fit["tracking_rms"],
             }
+        damped = f"hpipm (damp {DAMPING:g})"
+        summary[mode]["input_damping"] = {"input_damping": DAMPING}
+        for value in ("random", "fitted") if mode in ("tdmpc", "dmpc") else ("random",):
+            row = find(mode, damped, 20, value=value)
+            entry = {
+                "hpipm_N20_median_ms": row["median_ms"],
+                "hpipm_N20_p95_over_median": row["p95_ms"] / row["median_ms"],
+                "hpipm_N20_warm_p95_over_median": row["warm_p95_ms"] / row["median_ms"],
+                "tracking_rms": row["tracking_rms"],
+            }
+            if value == "fitted":
+                entry["hpipm_N40_over_N10"] = (
+                    find(mode, damped, 40, value=value)["median_ms"] / find(mode, damped, 10, value=value)["median_ms"]
+                )
+            summary[mode]["input_damping"][value if mode in ("tdmpc", "dmpc") else "-"] = entry
     info["fitted_value"] = _FITTED.get("fit")
     info["loadavg_end"] = os.getloadavg()
     print(json.dumps(summary, indent=1))

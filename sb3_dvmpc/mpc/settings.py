@@ -16,7 +16,7 @@ VALUE_MODES: tuple[str, ...] = ("tdmpc", "dmpc")
 QP_SOLVERS: tuple[str, ...] = ("hpipm", "qpoases", "osqp", "piqp", "proxqp", "daqp")
 """CasADi ``conic`` plugins that pass this package's tests (``hpipm`` exploits the OCP structure). In the closed loops
 of ``benchmarks/mpc_speed.py`` every other plugin was 2-6x slower than ``hpipm``, and ``proxqp``'s answers to DMPC's
-QPs broke the bounds by about 1e-3 in most steps (each one a counted failure with a safe action)."""
+QPs broke the constraints by about 1e-3 in most steps (each one a counted failure with a safe action)."""
 VALUE_CURVATURES: tuple[str, ...] = ("gauss_newton", "outer_product")
 """How the QP approximates the Hessian of the terminal value term ``c = -w gamma^N V``.
 

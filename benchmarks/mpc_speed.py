@@ -47,15 +47,25 @@ import numpy as np
 import torch
 
 from sb3_dvmpc.mpc import HPIPM_FAST_OPTIONS, CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec, flat_parameters
+from sb3_dvmpc.mpc.settings import MODES, VALUE_MODES
 from ugv_envs.prediction import UGVPredictionModel
 
 RESULTS = Path(__file__).resolve().parent / "results" / "mpc_speed.json"
 DAMPING = 0.03
 """``MpcSettings.input_damping`` of the "damp" rows."""
-MODES = ("naive", "expert", "tdmpc", "dmpc")
 
 
 _FITTED: dict[str, np.ndarray] = {}
+
+
+def value_label(mode: str, value: str) -> str:
+    """A row's "value" column: the value's version in tdmpc and dmpc, "-" in the modes without a value."""
+    return value if mode in VALUE_MODES else "-"
+
+
+def values_of(mode: str) -> tuple[str, ...]:
+    """The value versions a row family runs in ``mode`` (modes without a value run once)."""
+    return ("random", "fitted") if mode in VALUE_MODES else ("random",)
 
 
 def value_spec(model: UGVPredictionModel) -> ValueSpec:
@@ -198,8 +208,7 @@ def rti_solver(
     label = f"{qp_solver} (fast)" if fast else qp_solver
     label = f"{label} (u-reg {input_weight:g})" if input_weight > 0 else label
     label = f"{label} (damp {input_damping:g})" if input_damping > 0 else label
-    value = value if mode in ("tdmpc", "dmpc") else "-"
-    return solve, {"solver": label, "mode": mode, "value": value, "N": n, "iterations_per_step": iterations}
+    return solve, {"solver": label, "mode": mode, "value": value_label(mode, value), "N": n, "iterations_per_step": iterations}
 
 
 class IpoptMpc:
@@ -267,8 +276,8 @@ def ipopt_row(mode: str, n: int, steps: int) -> dict[str, Any]:
     spec, theta = value_weights(model)
     mpc = IpoptMpc(model, mode, n, spec, theta)
     row = summarise(closed_loop(mpc, n, steps))
-    value = "random" if mode in ("tdmpc", "dmpc") else "-"
-    return {"solver": "ipopt (converged)", "mode": mode, "value": value, "N": n, "iterations_per_step": None, **row}
+    labels = {"solver": "ipopt (converged)", "mode": mode, "value": value_label(mode, "random"), "N": n}
+    return {**labels, "iterations_per_step": None, **row}
 
 
 def machine_reference() -> float:
@@ -327,7 +336,7 @@ def main() -> None:
         for iterations in (2, 5):
             specs.append({"mode": mode, "qp_solver": "hpipm", "n": 20, "iterations": iterations})
         specs.append({"mode": mode, "qp_solver": "hpipm", "n": 20, "iterations": 1, "fast": True})
-        if mode in ("tdmpc", "dmpc"):
+        if mode in VALUE_MODES:
             for n in (10, 20, 40):
                 specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, "value": "fitted"})
             specs.append({"mode": mode, "qp_solver": "hpipm", "n": 20, "iterations": 5, "value": "fitted"})
@@ -339,7 +348,7 @@ def main() -> None:
                 specs.append({"mode": mode, "qp_solver": "hpipm", "n": 20, "iterations": 1, **reg})
         # Extra Levenberg-Marquardt damping on the inputs (MpcSettings.input_damping; 0 by default): the objective is
         # unchanged, the RTI step is damped, and the tail inputs stop jumping between their bounds.
-        for value in ("random", "fitted") if mode in ("tdmpc", "dmpc") else ("random",):
+        for value in values_of(mode):
             for n in (10, 20, 40) if value == "fitted" else (20,):
                 damp = {"value": value, "input_damping": DAMPING}
                 specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, **damp})
@@ -359,7 +368,7 @@ def main() -> None:
         show(ipopt_row(mode, 20, 60))
 
     def find(mode: str, solver: str, n: int, it: int | None = 1, value: str = "random") -> dict[str, Any]:
-        value = value if mode in ("tdmpc", "dmpc") else "-"
+        value = value_label(mode, value)
         return next(
             r
             for r in rows
@@ -385,7 +394,7 @@ def main() -> None:
             "qpoases_over_hpipm_N20": find(mode, "qpoases", 20)["median_ms"] / rti["median_ms"],
             "hpipm_fast_N20_median_ms": find(mode, "hpipm (fast)", 20)["median_ms"],
         }
-        if mode in ("tdmpc", "dmpc"):
+        if mode in VALUE_MODES:
             fit = find(mode, "hpipm", 20, value="fitted")
             summary[mode]["fitted_value"] = {
                 "hpipm_N20_median_ms": fit["median_ms"],
@@ -398,7 +407,7 @@ def main() -> None:
             }
         damped = f"hpipm (damp {DAMPING:g})"
         summary[mode]["input_damping"] = {"input_damping": DAMPING}
-        for value in ("random", "fitted") if mode in ("tdmpc", "dmpc") else ("random",):
+        for value in values_of(mode):
             row = find(mode, damped, 20, value=value)
             entry = {
                 "hpipm_N20_median_ms": row["median_ms"],
@@ -410,7 +419,7 @@ def main() -> None:
                 entry["hpipm_N40_over_N10"] = (
                     find(mode, damped, 40, value=value)["median_ms"] / find(mode, damped, 10, value=value)["median_ms"]
                 )
-            summary[mode]["input_damping"][value if mode in ("tdmpc", "dmpc") else "-"] = entry
+            summary[mode]["input_damping"][value_label(mode, value)] = entry
     info["fitted_value"] = _FITTED.get("fit")
     info["loadavg_end"] = os.getloadavg()
     print(json.dumps(summary, indent=1))

@@ -69,9 +69,10 @@ class MpcSettings:
     It changes the QP's Hessian only, not the objective or the SQP's fixed point, but it does change the RTI closed
     loop, whose one step per sample it damps. In tdmpc and dmpc the terminal value gives the tail inputs almost no
     curvature: undamped, their RTI step jumps between the input bounds at every sample and HPIPM needs about 6
-    interior-point iterations instead of 2 (``benchmarks/mpc_speed.py``, rows "damp"). Not the default yet: at
-    tau = 0.6 it also changed the classical controllers (0.03: Naive's return over the four paths -60 -> -25,
-    Expert's -5.4 -> -5.8), so the learning benchmark has to be rerun with it first."""
+    interior-point iterations instead of 2 (``benchmarks/mpc_speed.py``, rows "damp"). Off by default: at tau = 0.6
+    it also changed the classical controllers (0.03: Naive's return over the four paths -60 -> -25, Expert's
+    -5.4 -> -5.8), and in ``benchmarks/learning.py`` (``t1_damp0.03``) TDMPC trained with it scored 0.61 where Naive
+    with the damping alone scored 0.64."""
     input_weight: float = 0.0
     """Optional regulariser ``input_weight * |u_k|^2`` on every stage's input in every mode, >= 0 (e.g. to anchor
     DMPC on sparse rewards)."""

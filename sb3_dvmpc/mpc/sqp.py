@@ -11,8 +11,7 @@ One control step:
    value, gradient and, for dmpc, Hessian-vector products), linearises the multiple-shooting RK4 dynamics and the
    costs into the Gauss-Newton QP (:mod:`sb3_dvmpc.mpc.costs` plus the damping ``mu * I``, and ``input_damping``
    on the inputs) in the interleaved variables ``[u0 x1 u1 ... xN]`` that HPIPM needs (``dx0 = 0`` eliminated),
-   solves it with the chosen ``conic`` plugin and
-   returns ``w + dw`` and the state appended to the next warm start;
+   solves it with the chosen ``conic`` plugin and returns ``w + dw`` and the state appended to the next warm start;
 4. check the return code, the finiteness (one summed number) and the constraint violation of the step (several
    plugins report success while failing), and fall back to a safe action on any failure: the shifted previous plan's
    input if there was a consistent one, else ``model.safe_action`` (braking). Failures are counted in ``n_failures``

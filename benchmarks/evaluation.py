@@ -18,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_dvmpc import DVMPC, MpcPolicy
+from sb3_dvmpc.mpc import MpcSettings
 
 ENV_IDS: dict[str, str] = {"dense": "ugv_envs:UGV/PathTracking-v0", "sparse": "ugv_envs:UGV/PathTrackingSparse-v0"}
 EVAL_PATHS: tuple[str, ...] = ("straight", "curves", "tight_turn")
@@ -104,10 +105,16 @@ def evaluate(
     return [run_episode(policy, e, reward, tau, record) for e in episodes]
 
 
+YARDSTICK: dict[str, Any] = {"horizon": MpcSettings().horizon}
+"""The MPC settings of the score's Naive and Expert: the classical controllers' defaults (``MpcSettings``' horizon
+20), whatever horizon the learned policy plans with."""
+
+
 def baseline_policy(mode: str, reward: str = "dense", tau: float = 0.6, **mpc_kwargs: Any) -> MpcPolicy:
-    """An untrained ``MpcPolicy`` in a value-free mode (``naive`` or ``expert``), for the score's baselines."""
+    """An untrained ``MpcPolicy`` in a value-free mode (``naive`` or ``expert``), for the score's baselines, with the
+    :data:`YARDSTICK` settings unless ``mpc_kwargs`` override them."""
     env = gym.make(ENV_IDS[reward], path="straight", turn_time_constant=tau)
-    return DVMPC("MpcPolicy", env, policy_kwargs={"mode": mode, **mpc_kwargs}).policy
+    return DVMPC("MpcPolicy", env, policy_kwargs={"mode": mode, **YARDSTICK, **mpc_kwargs}).policy
 
 
 def episode_scores(results: Sequence[dict], naive: Sequence[dict], expert: Sequence[dict]) -> np.ndarray:

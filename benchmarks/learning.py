@@ -39,6 +39,7 @@ from evaluation import ENV_IDS, EVAL_PATHS, baseline_policy, episode_scores, eva
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_dvmpc import DVMPC
+from sb3_dvmpc.policies import DEFAULT_HORIZON
 
 RESULTS = Path(__file__).resolve().parent / "results" / "learning.json"
 
@@ -128,9 +129,7 @@ def controller_settings(controller: dict[str, Any], overrides: dict[str, Any]) -
 def eval_copy(model: DVMPC, controller: dict[str, Any], overrides: dict[str, Any]) -> Any:
     """A copy of the model's policy as an evaluation controller, sharing nothing with the training actor."""
     mode, settings = controller_settings(controller, overrides)
-    policy = type(model.policy)(**{**model.policy._get_constructor_parameters(), "mode": mode, **settings})
-    policy.load_state_dict(model.policy.state_dict())
-    return policy
+    return model.policy.clone(mode, **settings)
 
 
 def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
@@ -163,9 +162,10 @@ def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
 
 
 def solver_of(cfg: dict[str, Any], controller: dict[str, Any]) -> dict[str, Any]:
-    """The solver settings a controller runs with (training policy kwargs, then its own, then ``--eval``)."""
+    """The solver settings a controller runs with (the policy's default horizon, the training policy kwargs, then its
+    own, then ``--eval``)."""
     _, settings = controller_settings(controller, cfg["eval"])
-    merged = {**cfg["policy"], **settings}
+    merged = {"horizon": DEFAULT_HORIZON, **cfg["policy"], **settings}
     return {k: merged[k] for k in SOLVER_KEYS if k in merged}
 
 

@@ -348,8 +348,7 @@ class DVMPC(OffPolicyAlgorithm):
             grad_penalty = th.mean(th.sum(grad_s**2, dim=-1))
         else:
             grad_penalty = th.zeros((), device=v.device)
-        l2 = sum(th.sum(p**2) for p in self.policy.value_net.parameters())
-        assert isinstance(l2, th.Tensor)
+        l2 = self.policy.value_net.weight_norm()
         loss = mse + self.beta * grad_penalty + self.weight_decay * l2
         prior = th.zeros((), device=v.device)
         if self.value_prior_weight > 0:

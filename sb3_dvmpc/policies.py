@@ -24,9 +24,13 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from sb3_dvmpc.mpc.interface import PredictionModel, check_prediction_model
 from sb3_dvmpc.mpc.settings import MODES, MpcSettings
 from sb3_dvmpc.mpc.sqp import MpcSolver
-from sb3_dvmpc.mpc.value import ValueNet, ValueSpec, flat_parameters
+from sb3_dvmpc.mpc.value import ValueNet, ValueSpec
 
 _MPC_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(MpcSettings))
+DEFAULT_HORIZON: int = 5
+"""The policy's MPC horizon unless ``horizon`` is given (at most the model's ``max_horizon``). It is shorter than
+:class:`~sb3_dvmpc.mpc.settings.MpcSettings`' 20, the classical controllers' default: with a value that is right off
+the data, the value carries what lies beyond the horizon, and five steps cost a quarter of twenty."""
 
 
 class MpcPolicy(BasePolicy):
@@ -39,19 +43,29 @@ class MpcPolicy(BasePolicy):
         :class:`~sb3_dvmpc.DVMPC` fills it from the env's ``prediction_model()`` method when it is not given.
     :param mode: Actor objective, one of ``"naive"``, ``"expert"``, ``"tdmpc"`` (reward stages, value terminal) or
         ``"dmpc"`` (value stages and terminal). Switchable after construction through :attr:`mode`.
-    :param net_arch: Hidden layer widths of the value MLP
-    :param activation: Hidden activation of the value MLP, ``"tanh"`` or ``"softplus"`` (smooth: the SQP
-        differentiates the value)
-    :param value_output: ``"nonpositive"`` (``V = -scale * softplus(z)``: for rewards that are all <= 0, so the value
-        cannot promise more than zero where it extrapolates) or ``"linear"``
+    :param net_arch: Hidden layer widths of the value network
+    :param activation: Hidden activation of the value network, ``"tanh"`` or ``"softplus"`` (smooth: the SQP
+        differentiates the value); ``None`` picks ``"softplus"`` for ``"icnn"`` (the only one it allows) and
+        ``"tanh"`` for ``"mlp"``
+    :param value_output: ``"nonpositive"`` (``V = -scale * softplus(z + q)``: for rewards that are all <= 0, so the
+        value cannot promise more than zero where it extrapolates) or ``"linear"``
     :param value_output_scale: Fixed factor on the value's output, of the order of the returns' magnitude
     :param value_input_scale: Fixed per-entry scale of the value input (``None``: the prediction model's
         ``value_input_scale`` attribute if it has one, else ones)
+    :param value_architecture: ``"icnn"`` (the default: an input-convex network, so that ``V`` is concave in its
+        input and the MPC cannot find a second, spurious maximum off the data) or ``"mlp"`` (the paper's network;
+        with ``value_envelope=0`` and ``value_stage="lie"`` it reproduces the paper's DMPC). See
+        :mod:`sb3_dvmpc.mpc.value`.
+    :param value_envelope: Curvature ``kappa >= 0`` of the fixed quadratic envelope ``kappa / 2 * |s / scale|^2``
+        inside the value's output, so that ``V`` falls at least quadratically far from the data and has a bounded
+        maximiser; 0 switches it off. The default 0.1 is weak: untrained, the value makes a 5-step MPC no better than
+        Naive MPC with the same horizon (README, "Does it learn?")
     :param optimizer_class: The critic's optimizer (the weight decay is an explicit loss term, see ``DVMPC``)
     :param optimizer_kwargs: Extra keyword arguments of the optimizer, excluding the learning rate
     :param mpc_kwargs: Fields of :class:`~sb3_dvmpc.mpc.settings.MpcSettings` (``horizon``, ``qp_solver``,
-        ``sqp_iterations``, ``mu``, ``gamma``, ``reward_weight``, ...), validated at construction. ``gamma`` defaults
-        to the algorithm's discount when built by ``DVMPC``.
+        ``sqp_iterations``, ``mu``, ``gamma``, ``reward_weight``, ``value_stage``, ...), validated at construction.
+        ``horizon`` defaults to :data:`DEFAULT_HORIZON` (5), ``gamma`` to the algorithm's discount when built by
+        ``DVMPC``.
     """
 
     def __init__(
@@ -62,10 +76,12 @@ class MpcPolicy(BasePolicy):
         prediction_model: PredictionModel | None = None,
         mode: str = "tdmpc",
         net_arch: tuple[int, ...] | list[int] = (64, 64),
-        activation: str = "tanh",
+        activation: str | None = None,
         value_output: str = "nonpositive",
         value_output_scale: float = 1.0,
         value_input_scale: tuple[float, ...] | list[float] | None = None,
+        value_architecture: str = "icnn",
+        value_envelope: float = 0.1,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         **mpc_kwargs: Any,
@@ -91,17 +107,23 @@ class MpcPolicy(BasePolicy):
         if unknown:
             raise ValueError(
                 f"Unknown MpcPolicy keyword(s) {unknown}. Allowed: the policy's own (mode, net_arch, activation, "
-                f"value_output, value_output_scale, value_input_scale, optimizer_class, optimizer_kwargs) and the "
+                f"value_output, value_output_scale, value_input_scale, value_architecture, value_envelope, optimizer_class, "
+                f"optimizer_kwargs) and the "
                 f"MpcSettings fields {list(_MPC_FIELDS)}."
             )
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is not allowed; allowed modes: {MODES}.")
         self.prediction_model = prediction_model
-        self.mpc_kwargs = dict(mpc_kwargs)
+        # The learned value carries what lies beyond a short horizon (README, the horizon study).
+        self.mpc_kwargs = {"horizon": min(DEFAULT_HORIZON, int(prediction_model.max_horizon)), **mpc_kwargs}
         self.settings = MpcSettings(**{**self.mpc_kwargs, "mode": mode})
         self._check_horizon(self.settings)
         self.net_arch = tuple(int(w) for w in net_arch)
+        if activation is None:
+            activation = "softplus" if value_architecture == "icnn" else "tanh"
         self.activation = activation
+        self.value_architecture = value_architecture
+        self.value_envelope = float(value_envelope)
         self.value_output = value_output
         self.value_output_scale = float(value_output_scale)
         if value_input_scale is None:
@@ -114,6 +136,8 @@ class MpcPolicy(BasePolicy):
             output=value_output,
             input_scale=self.value_input_scale,
             output_scale=self.value_output_scale,
+            architecture=value_architecture,
+            envelope=self.value_envelope,
         )
         self.value_net = ValueNet(self.value_spec)
         self.value_target = ValueNet(self.value_spec)
@@ -157,6 +181,22 @@ class MpcPolicy(BasePolicy):
         self.mpc_kwargs, self.settings = mpc_kwargs, settings
         self.sync_mpc()
 
+    def clone(self, mode: str | None = None, **mpc_changes: Any) -> MpcPolicy:
+        """A new policy with a copy of this critic (and its target) and its own MPC, for evaluation in another mode or
+        with other MPC settings; it shares nothing with this policy, so evaluating it leaves training untouched.
+
+        :param mode: the copy's actor mode (default: this policy's)
+        :param mpc_changes: :class:`~sb3_dvmpc.mpc.settings.MpcSettings` fields that differ in the copy
+        """
+        unknown = sorted(set(mpc_changes) - set(_MPC_FIELDS) - {"mode"})
+        if unknown:
+            raise ValueError(f"Unknown MPC setting(s) {unknown}; allowed: {list(_MPC_FIELDS)}.")
+        params = {**self._get_constructor_parameters(), **mpc_changes, "mode": mode or self.mode}
+        with th.random.fork_rng(devices=[]):  # the new net's initialisation must not move torch's global generator
+            policy = type(self)(**params)
+        policy.load_state_dict(self.state_dict())
+        return policy
+
     def _check_horizon(self, settings: MpcSettings) -> None:
         max_horizon = self.prediction_model.max_horizon
         if settings.horizon > max_horizon:
@@ -170,7 +210,7 @@ class MpcPolicy(BasePolicy):
 
         :raises FloatingPointError: if a weight is not finite; the MPC keeps its previous weights.
         """
-        theta = flat_parameters(self.value_net)
+        theta = self.value_net.mpc_parameters()
         if not np.all(np.isfinite(theta)):
             raise FloatingPointError(
                 f"The critic has {int(np.sum(~np.isfinite(theta)))} non-finite weights; they were not written into the "
@@ -275,6 +315,8 @@ class MpcPolicy(BasePolicy):
             value_output=self.value_output,
             value_output_scale=self.value_output_scale,
             value_input_scale=self.value_input_scale,
+            value_architecture=self.value_architecture,
+            value_envelope=self.value_envelope,
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
             lr_schedule=self._dummy_schedule,

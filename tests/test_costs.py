@@ -8,11 +8,12 @@ import pytest
 import torch
 
 from sb3_dvmpc.mpc import CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec, flat_parameters
-from sb3_dvmpc.mpc.value import casadi_value_oracle
+from sb3_dvmpc.mpc.value import casadi_value_expr, casadi_value_oracle
 from ugv_envs.prediction import UGVPredictionModel
 
 MODEL = UGVPredictionModel()
 SPEC = ValueSpec(5, (32, 32), input_scale=MODEL.value_input_scale, output_scale=2.0)
+CONCAVE = ValueSpec(5, (16, 16), "softplus", "nonpositive", MODEL.value_input_scale, 2.0, "icnn", envelope=1.0)
 
 
 def _theta(seed: int = 0) -> np.ndarray:
@@ -22,6 +23,15 @@ def _theta(seed: int = 0) -> np.ndarray:
         for p in net.parameters():
             p.mul_(3.0)
     return flat_parameters(net)
+
+
+def _concave_theta(seed: int) -> np.ndarray:
+    torch.manual_seed(seed)
+    net = ValueNet(CONCAVE).double()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.5 * torch.randn_like(p))
+    return net.mpc_parameters()
 
 
 def _random_stage(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -64,7 +74,7 @@ def test_hessians_are_psd(mode: str, curvature: str) -> None:
         if mode in ("tdmpc", "dmpc"):
             s, q = (np.array(a).ravel() for a in points(x, u, ref, ref_next))
             v, g, hq = _oracle(theta, s, q)
-            blocks.append(np.array(value_term(x, ref, 0.7, v, g)[2]))
+            blocks.append(np.array(value_term(x, ref, 0.7, v, g, np.zeros((5, 5)))[2]))
             if mode == "dmpc":
                 blocks.append(np.array(value_stage(x, u, ref, ref_next, 0.9, g, hq)[2]))
         for h in blocks:
@@ -138,24 +148,36 @@ def test_modes_needing_the_reward_refuse_a_sparse_model() -> None:
         CostBuilder(MODEL, MpcSettings(mode="tdmpc"), None)
 
 
-@pytest.mark.parametrize("mode", ["naive", "expert", "tdmpc", "dmpc"])
-def test_qp_gradient_and_cost_are_those_of_the_exact_objective(mode: str) -> None:
+QP_CASES = [
+    ("naive", {}, SPEC),
+    ("expert", {}, SPEC),
+    ("tdmpc", {}, SPEC),
+    ("dmpc", {}, SPEC),
+    ("tdmpc", {"value_curvature": "hessian"}, CONCAVE),
+    ("dmpc", {"value_stage": "difference"}, SPEC),
+    ("dmpc", {"value_stage": "difference", "value_curvature": "hessian"}, CONCAVE),
+    ("dmpc", {"value_curvature": "hessian"}, CONCAVE),
+]
+
+
+@pytest.mark.parametrize(("mode", "extra", "spec"), QP_CASES, ids=lambda c: str(c) if not isinstance(c, ValueSpec) else "")
+def test_qp_gradient_and_cost_are_those_of_the_exact_objective(mode: str, extra: dict, spec: ValueSpec) -> None:
     """The assembled QP (value oracle, chain rules, reward timing, discounts) has the exact objective's cost and
-    gradient; only its Hessian is approximated."""
+    gradient; only its Hessian is approximated (and PSD)."""
     n = 6
     model = UGVPredictionModel(preview_steps=n)
-    settings = MpcSettings(mode=mode, horizon=n, reward_weight=0.5, input_weight=0.01, gamma=0.9)
-    solver = MpcSolver(model, settings, SPEC)
+    settings = MpcSettings(mode=mode, horizon=n, reward_weight=0.5, input_weight=0.01, gamma=0.9, **extra)
+    solver = MpcSolver(model, settings, spec)
     data = solver.build_qp_data_function()
-    builder = CostBuilder(model, settings, SPEC)
+    builder = CostBuilder(model, settings, spec)
     nz = model.nx + model.nu
     w = ca.MX.sym("w", n * nz + model.nx)
-    ref, theta = ca.MX.sym("r", 3, n + 1), ca.MX.sym("t", SPEC.n_params)
+    ref, theta = ca.MX.sym("r", 3, n + 1), ca.MX.sym("t", spec.n_params)
     zz = ca.reshape(w[: n * nz], nz, n)
     objective = builder.objective(ca.horzcat(zz[: model.nx, :], w[n * nz :]), zz[model.nx :, :], ref, theta)
     exact = ca.Function("J", [w, ref, theta], [objective, ca.gradient(objective, w)])
     rng = np.random.default_rng(6)
-    th = _theta(4)
+    th = _theta(4) if spec is SPEC else _concave_theta(4)
     for _ in range(3):
         w0 = rng.normal(0, 0.3, n * nz + model.nx)
         refs = np.cumsum(np.tile([[0.05], [0.0], [0.02]], (1, n + 1)), axis=1) + rng.normal(0, 0.02, (3, n + 1))
@@ -163,3 +185,44 @@ def test_qp_gradient_and_cost_are_those_of_the_exact_objective(mode: str) -> Non
         cost, grad = exact(w0, refs, th)
         assert float(out[6]) == pytest.approx(float(cost), rel=1e-9, abs=1e-12)
         np.testing.assert_allclose(np.array(out[1]).ravel(), np.array(grad).ravel(), rtol=1e-7, atol=1e-10)
+        hess = np.array(out[0])
+        assert np.linalg.eigvalsh(hess).min() >= settings.mu * (1 - 1e-9)
+
+
+def test_difference_stage_node_weights_are_the_telescoped_sum() -> None:
+    """``sum_k -gamma^k (V_(k+1) - V_k) - w_T gamma^N V_N`` puts ``-omega_k V_k`` on node k (hand-computed, N = 3)."""
+    g, w_t = 0.9, 2.0
+    cb = CostBuilder(MODEL, MpcSettings(mode="dmpc", value_stage="difference", gamma=g, terminal_value_weight=w_t), SPEC)
+    np.testing.assert_allclose(cb.node_value_weights(3), [-1.0, 1 - g, (1 - g) * g, g**2 + w_t * g**3], rtol=1e-14)
+    lie = CostBuilder(MODEL, MpcSettings(mode="dmpc", value_stage="lie", gamma=g, terminal_value_weight=w_t), SPEC)
+    np.testing.assert_allclose(lie.node_value_weights(3), [0.0, 0.0, 0.0, w_t * g**3], rtol=1e-14)
+    # gamma = 1: the sum telescopes to V_N - V_0 exactly.
+    one = CostBuilder(MODEL, MpcSettings(mode="dmpc", value_stage="difference", gamma=1.0), SPEC)
+    np.testing.assert_allclose(one.node_value_weights(4), [-1.0, 0.0, 0.0, 0.0, 2.0])
+
+
+def test_hessian_curvature_is_the_generalised_gauss_newton_of_the_value() -> None:
+    """``omega J_s^T (-d^2V/ds^2) J_s`` at the terminal node, against CasADi's AD Hessian of the value."""
+    n = 4
+    model = UGVPredictionModel(preview_steps=n)
+    theta = _concave_theta(1)
+    with_value = MpcSolver(model, MpcSettings(mode="tdmpc", horizon=n, value_curvature="hessian"), CONCAVE)
+    without = MpcSolver(model, MpcSettings(mode="naive", horizon=n), CONCAVE)
+    rng = np.random.default_rng(2)
+    w = rng.normal(0, 0.3, n * 7 + 5)
+    ref = np.cumsum(np.tile([[0.05], [0.0], [0.02]], (1, n + 1)), axis=1)
+    block = (np.array(with_value.build_qp_data_function()(w, w[:5], ref, theta)[0]) -
+             np.array(without.build_qp_data_function()(w, w[:5], ref, theta)[0]))[n * 7 :, n * 7 :]  # fmt: skip
+    x, s = ca.SX.sym("x", 5), ca.SX.sym("s", 5)
+    jac = ca.Function("J", [x], [ca.jacobian(model.value_input(x, ca.DM(ref[:, n])), x)])
+    hess = ca.Function("H", [s], [ca.hessian(casadi_value_expr(CONCAVE, s, ca.DM(theta)), s)[0]])
+    x_n = w[n * 7 :]
+    j = np.array(jac(x_n))
+    expected = 0.98**n * j.T @ -np.array(hess(np.array(model.value_input(ca.DM(x_n), ca.DM(ref[:, n]))).ravel())) @ j
+    np.testing.assert_allclose(block, expected, atol=1e-10, rtol=1e-9)
+    assert np.linalg.eigvalsh(expected).min() >= -1e-12
+
+
+def test_hessian_curvature_refuses_a_value_that_is_not_concave() -> None:
+    with pytest.raises(ValueError, match="architecture='icnn'"):
+        CostBuilder(MODEL, MpcSettings(mode="tdmpc", value_curvature="hessian"), SPEC)

@@ -31,7 +31,7 @@ def test_learn_runs_in_every_mode(mode):
     model.learn(60)
     assert model.num_timesteps == 60
     assert model._n_updates == 60 - FAST["learning_starts"]
-    theta = flat_parameters(model.policy.value_net)
+    theta = model.policy.value_net.mpc_parameters()
     assert np.all(np.isfinite(theta))
     np.testing.assert_array_equal(np.asarray(model.policy.solver.value_parameters, dtype=np.float64).ravel(), theta)
 

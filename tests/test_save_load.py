@@ -49,7 +49,7 @@ def test_save_load_identical_predict_and_state(trained, tmp_path):
         th.testing.assert_close(loaded.policy.state_dict()[name], value, rtol=0, atol=0)
     np.testing.assert_array_equal(
         np.asarray(loaded.policy.solver.value_parameters, dtype=np.float64).ravel(),
-        flat_parameters(trained.policy.value_net),
+        trained.policy.value_net.mpc_parameters(),
     )
     for attr in ("gamma", "tau", "beta", "weight_decay", "n_steps", "batch_size", "num_timesteps", "_n_updates"):
         assert getattr(loaded, attr) == getattr(trained, attr), attr

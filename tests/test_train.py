@@ -85,7 +85,9 @@ def test_loss_is_mse_plus_weighted_penalties():
     parts = model.critic_loss(data)
     v = model.policy.value_net(model.policy.value_input(data.observations))
     mse = th.mean((model.n_step_target(data) - v) ** 2)
-    l2 = sum(float((p.detach() ** 2).sum()) for p in model.policy.value_net.parameters())
+    # The squared norm of the weights the forward pass uses (the input-convex net's nonnegative W, not their free
+    # parameters), i.e. of the MPC's parameter vector.
+    l2 = float(np.sum(model.policy.value_net.mpc_parameters() ** 2))
     np.testing.assert_allclose(parts["mse"].item(), mse.item(), rtol=1e-6)
     np.testing.assert_allclose(parts["l2"].item(), l2, rtol=1e-5)
     np.testing.assert_allclose(parts["loss"].item(), mse.item() + 0.3 * parts["grad_penalty"].item() + 0.01 * l2, rtol=1e-5)
@@ -141,7 +143,8 @@ def test_train_polyak_and_mpc_parameters_equal_torch_weights():
     np.testing.assert_allclose(
         flat_parameters(model.policy.value_target), (1 - tau) * target_before + tau * theta, rtol=1e-5, atol=1e-7
     )
-    np.testing.assert_array_equal(np.asarray(model.policy.solver.value_parameters, dtype=np.float64).ravel(), theta)
+    mpc_theta = model.policy.value_net.mpc_parameters()
+    np.testing.assert_array_equal(np.asarray(model.policy.solver.value_parameters, dtype=np.float64).ravel(), mpc_theta)
     assert model._n_updates == 1
 
 

@@ -22,7 +22,16 @@ SPECS = [
     ValueSpec(5, (16,), "softplus", "nonpositive"),
     ValueSpec(3, (8, 8, 8), "tanh", "linear", output_scale=0.5),
     ValueSpec(4, (), "tanh", "linear"),
+    ValueSpec(5, (16, 16), "tanh", "nonpositive", envelope=0.7),
+    ValueSpec(5, (16, 16), "softplus", "nonpositive", (0.5, 0.5, 1.0, 0.5, 1.0), 2.0, "icnn", envelope=1.0),
+    ValueSpec(3, (8, 8, 8), "softplus", "linear", output_scale=0.5, architecture="icnn", envelope=0.3),
+    ValueSpec(4, (), "softplus", "linear", architecture="icnn"),
 ]
+CONCAVE = [s for s in SPECS if s.architecture == "icnn"]
+
+
+def _name(spec: ValueSpec) -> str:
+    return f"{spec.architecture}-{spec.net_arch}-{spec.activation}-{spec.output}-env{spec.envelope}"
 
 
 def _random_net(spec: ValueSpec, seed: int) -> ValueNet:
@@ -35,7 +44,7 @@ def _random_net(spec: ValueSpec, seed: int) -> ValueNet:
     return net
 
 
-@pytest.mark.parametrize("spec", SPECS, ids=lambda s: f"{s.net_arch}-{s.activation}-{s.output}")
+@pytest.mark.parametrize("spec", SPECS, ids=_name)
 def test_casadi_value_and_gradient_equal_torch(spec: ValueSpec) -> None:
     f = casadi_value(spec)
     s_sym, th_sym = ca.SX.sym("s", spec.n_in), ca.SX.sym("t", spec.n_params)
@@ -43,7 +52,7 @@ def test_casadi_value_and_gradient_equal_torch(spec: ValueSpec) -> None:
     rng = np.random.default_rng(1)
     for seed in range(3):
         net = _random_net(spec, seed)
-        theta = flat_parameters(net)
+        theta = net.mpc_parameters()
         s = torch.tensor(rng.normal(0.0, 1.5, size=(20, spec.n_in)), dtype=torch.float64, requires_grad=True)
         v = net(s)
         (g,) = torch.autograd.grad(v.sum(), s)
@@ -53,11 +62,60 @@ def test_casadi_value_and_gradient_equal_torch(spec: ValueSpec) -> None:
             np.testing.assert_allclose(np.array(grad_f(si, theta)).ravel(), g[i].numpy(), atol=1e-6, rtol=1e-9)
 
 
-def test_nonpositive_output_is_never_positive() -> None:
-    spec = SPECS[0]
+@pytest.mark.parametrize("spec", [s for s in SPECS if s.output == "nonpositive"], ids=_name)
+def test_nonpositive_output_is_never_positive(spec: ValueSpec) -> None:
     net = _random_net(spec, 7)
     s = torch.as_tensor(np.random.default_rng(0).normal(0.0, 5.0, size=(500, spec.n_in)))
     assert torch.all(net(s) <= 0)
+
+
+@pytest.mark.parametrize("spec", CONCAVE, ids=_name)
+def test_icnn_value_is_concave(spec: ValueSpec) -> None:
+    """Midpoint concavity on random pairs, for any weights: ``V((a + b) / 2) >= (V(a) + V(b)) / 2``."""
+    rng = np.random.default_rng(2)
+    for seed in range(3):
+        net = _random_net(spec, seed)
+        a, b = (torch.as_tensor(rng.normal(0.0, 3.0, size=(2000, spec.n_in))) for _ in range(2))
+        with torch.no_grad():
+            gap = net((a + b) / 2) - (net(a) + net(b)) / 2
+        assert gap.min().item() >= -1e-9 * max(1.0, net(a).abs().max().item())
+
+
+def test_envelope_makes_the_value_fall_quadratically_far_away() -> None:
+    """With the envelope, ``-V`` grows at least like ``output_scale * kappa / 2 * |s~|^2`` minus an affine bound, so a
+    ray far enough out is lower than the origin whatever the weights."""
+    spec = ValueSpec(5, (16, 16), "softplus", "nonpositive", (0.5, 0.5, 1.0, 0.5, 1.0), 2.0, "icnn", envelope=0.5)
+    net = _random_net(spec, 3)
+    directions = torch.as_tensor(np.random.default_rng(1).normal(size=(200, 5)))
+    directions = directions / directions.norm(dim=1, keepdim=True)
+    with torch.no_grad():
+        v0 = net(torch.zeros(1, 5, dtype=torch.float64))
+        far = net(1e3 * directions * torch.as_tensor(spec.scale))  # |s~| = 1000
+    assert torch.all(far < v0)
+    assert torch.all(-far >= spec.output_scale * 0.5 * spec.envelope * 1e6 * 0.5)
+
+
+def test_icnn_mpc_parameters_hold_the_nonnegative_weights() -> None:
+    spec = ValueSpec(3, (4, 5), "softplus", "nonpositive", architecture="icnn")
+    net = _random_net(spec, 0)
+    theta = net.mpc_parameters()
+    assert theta.shape == (spec.n_params,) == (sum(p.numel() for p in net.parameters()),)
+    # Layout: W0 (4, 3), b0 (4); W1 (5, 4), b1 (5), P1 (5, 3); W2 (1, 5), b2 (1), P2 (1, 3).
+    offset = 4 * 3 + 4
+    w1 = theta[offset : offset + 20].reshape(5, 4)
+    np.testing.assert_allclose(w1, torch.nn.functional.softplus(net.raw_weights[0]).detach().numpy())
+    assert np.all(w1 > 0)
+    np.testing.assert_array_equal(theta[offset + 25 : offset + 40], net.passthrough[0].weight.detach().numpy().ravel())
+    w_out = theta[offset + 40 : offset + 45]
+    assert np.all(w_out > 0)
+    # weight_norm is the squared norm of exactly these numbers.
+    assert net.weight_norm().item() == pytest.approx(float(np.sum(theta**2)), rel=1e-12)
+
+
+def test_mlp_mpc_parameters_are_the_flat_parameters() -> None:
+    net = _random_net(SPECS[0], 1)
+    np.testing.assert_array_equal(net.mpc_parameters(), flat_parameters(net))
+    assert net.weight_norm().item() == pytest.approx(float(np.sum(flat_parameters(net) ** 2)), rel=1e-12)
 
 
 def test_flat_parameter_order_and_round_trip() -> None:
@@ -76,7 +134,7 @@ def test_flat_parameter_order_and_round_trip() -> None:
         load_flat_parameters(other, theta[:-1])
 
 
-@pytest.mark.parametrize("spec", SPECS[:3], ids=lambda s: f"{s.net_arch}-{s.activation}-{s.output}")
+@pytest.mark.parametrize("spec", SPECS, ids=_name)
 def test_batched_oracle_matches_casadi_ad(spec: ValueSpec) -> None:
     m = 7
     s_mx, q_mx, th_mx = ca.MX.sym("S", spec.n_in, m), ca.MX.sym("Q", spec.n_in, m), ca.MX.sym("t", spec.n_params)
@@ -86,7 +144,7 @@ def test_batched_oracle_matches_casadi_ad(spec: ValueSpec) -> None:
     g_ref = ca.reshape(ca.gradient(ca.sum2(v_ref), s_mx), spec.n_in, m)
     reference = ca.Function("r", [s_mx, q_mx, th_mx], [v_ref, g_ref, ca.jtimes(g_ref, s_mx, q_mx)])
     rng = np.random.default_rng(5)
-    theta = flat_parameters(_random_net(spec, 11))
+    theta = _random_net(spec, 11).mpc_parameters()
     s, q = rng.normal(size=(spec.n_in, m)), rng.normal(size=(spec.n_in, m))
     for a, b in zip(oracle(s, q, theta), reference(s, q, theta), strict=True):
         np.testing.assert_allclose(np.array(a), np.array(b), atol=1e-10, rtol=1e-9)
@@ -106,3 +164,9 @@ def test_spec_validation_names_allowed_values() -> None:
         ValueSpec(5, input_scale=(1.0, 2.0))
     with pytest.raises(ValueError, match="n_in"):
         ValueSpec(0)
+    with pytest.raises(ValueError, match="'mlp', 'icnn'"):
+        ValueSpec(5, architecture="resnet")
+    with pytest.raises(ValueError, match="allowed: 'softplus'"):
+        ValueSpec(5, activation="tanh", architecture="icnn")
+    with pytest.raises(ValueError, match="envelope"):
+        ValueSpec(5, envelope=-1.0)

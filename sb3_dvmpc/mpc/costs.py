@@ -50,6 +50,13 @@ def needs_reward(settings: MpcSettings) -> bool:
     return settings.mode in REWARD_MODES or (settings.mode == "dmpc" and settings.reward_weight > 0)
 
 
+def value_curvature(settings: MpcSettings, value_spec: ValueSpec | None) -> str:
+    """The curvature the settings ask for, with ``"auto"`` resolved: ``"hessian"`` where the value is concave."""
+    if settings.value_curvature != "auto":
+        return settings.value_curvature
+    return "hessian" if value_spec is not None and value_spec.concave else "gauss_newton"
+
+
 def check_mode(model: PredictionModel, settings: MpcSettings, value_spec: ValueSpec | None) -> None:
     """Raise ``ValueError`` if ``settings.mode`` cannot be built for this model and value."""
     if needs_reward(settings) and not model.reward_is_differentiable:
@@ -63,6 +70,12 @@ def check_mode(model: PredictionModel, settings: MpcSettings, value_spec: ValueS
             raise ValueError(f"mode={settings.mode!r} needs a value: pass value_spec to the solver.")
         if value_spec.n_in != model.n_value:
             raise ValueError(f"value_spec.n_in={value_spec.n_in} differs from the model's n_value={model.n_value}.")
+        if settings.value_curvature == "hessian" and not value_spec.concave:
+            raise ValueError(
+                f"value_curvature='hessian' needs a concave value (architecture='icnn'), not "
+                f"architecture={value_spec.architecture!r}: the value's Hessian is then indefinite; use 'gauss_newton' "
+                "or 'outer_product'."
+            )
 
 
 @dataclass
@@ -109,6 +122,8 @@ class CostBuilder:
         self.settings = settings
         self.value_spec = value_spec
         self.uses_value = settings.mode in VALUE_MODES
+        self.curvature = value_curvature(settings, value_spec)
+        """The value terms' curvature (``settings.value_curvature`` with ``"auto"`` resolved)."""
         self.n_theta = value_spec.n_params if value_spec is not None else 0
         self.x = ca.SX.sym("x", model.nx)
         self.u = ca.SX.sym("u", model.nu)
@@ -257,18 +272,63 @@ class CostBuilder:
             ["c", "g", "H"],
         )
 
+    @property
+    def difference_stages(self) -> bool:
+        """True if the dmpc stage terms are the exact value differences (``value_stage="difference"``)."""
+        return self.settings.mode == "dmpc" and self.settings.value_stage == "difference"
+
+    def node_value_weights(self, horizon: int) -> np.ndarray:
+        """``omega (N+1,)``: the value enters node ``k`` as ``-omega_k V(x_k)`` (besides the Lie stage terms).
+
+        TDMPC and the Lie form weigh the last node only, ``w_T gamma^N``. The difference form sums
+        ``-gamma^k (V_(k+1) - V_k)`` over the stages: ``omega_0 = -1`` (a constant, ``x_0`` is fixed),
+        ``omega_k = (1 - gamma) gamma^(k-1)`` for ``k = 1..N-1`` and ``omega_N = gamma^(N-1) + w_T gamma^N``.
+        """
+        s, n = self.settings, horizon
+        omega = np.zeros(n + 1)
+        if not self.uses_value:
+            return omega
+        omega[n] = s.terminal_value_weight * s.gamma**n
+        if self.difference_stages:
+            omega[0] -= 1.0
+            omega[1:n] += (1 - s.gamma) * s.gamma ** np.arange(n - 1)
+            omega[n] += s.gamma ** (n - 1)
+        return omega
+
     def value_terminal_function(self) -> ca.Function:
-        """``Function([x, ref, disc, V, G], [c, g, H])`` of ``c = -w_T disc V`` with ``disc = gamma^N``; the curvature
-        follows ``settings.value_curvature``."""
+        """``Function([x, ref, disc, V, G, HS], [c, g, H])`` of ``c = -disc V`` at a node (the terminal one: ``disc =
+        w_T gamma^N``, see :meth:`node_value_weights`); the curvature follows :attr:`curvature`, and
+        ``"hessian"`` reads the value's input Hessian ``HS = d^2V/ds^2 (n_value, n_value)`` (otherwise unused)."""
         m = self.model
         x, ref, disc, v, g_v = self.x, self.ref, self.disc, self.v_sym, self.g_sym
-        w = self.settings.terminal_value_weight
-        c = -w * disc * v
-        g = -w * disc * ca.mtimes(ca.jacobian(m.value_input(x, ref), x).T, g_v)
-        cost, grad, hess = self._assemble(_Terms([], [(c, g, self.settings.value_curvature)]), x)
+        hs = ca.SX.sym("HS", m.n_value, m.n_value)
+        jac = ca.jacobian(m.value_input(x, ref), x)
+        c = -disc * v
+        g = -disc * ca.mtimes(jac.T, g_v)
+        if self.curvature == "hessian":
+            # Generalised Gauss-Newton: the value's own curvature through the input map (its second derivative dropped).
+            cost, grad, hess = c, g, ca.densify(-disc * ca.mtimes([jac.T, (hs + hs.T) / 2, jac]))
+        else:
+            cost, grad, hess = self._assemble(_Terms([], [(c, g, self.curvature)]), x)
         return ca.Function(
-            "value_terminal_cost", [x, ref, disc, v, g_v], [cost, grad, hess], ["x", "ref", "disc", "V", "G"], ["c", "g", "H"]
+            "value_terminal_cost",
+            [x, ref, disc, v, g_v, hs],
+            [cost, grad, hess],
+            ["x", "ref", "disc", "V", "G", "HS"],
+            ["c", "g", "H"],
         )
+
+    def value_hessian_oracle(self, s: ca.MX, theta: ca.MX) -> ca.MX:
+        """``d^2V/ds^2`` of input columns ``s (n_value, M)`` as ``(n_value, n_value M)``, block ``j`` column ``i`` the
+        Hessian-vector product of point ``j`` with the unit vector ``e_i`` (from :func:`casadi_value_oracle`)."""
+        assert self.value_spec is not None
+        n, m = s.shape
+        # Point-major repetition: column j n + i is point j with direction e_i.
+        s_rep = ca.repmat(s, n, 1)
+        s_rep = ca.reshape(s_rep, n, n * m)
+        directions = ca.repmat(ca.DM.eye(n), 1, m)
+        _, _, hq = casadi_value_oracle(self.value_spec, s_rep, theta, directions, available_blas(self.settings.value_blas))
+        return hq
 
     # ---- the whole objective, for checks and the NLP baseline ----------------------------------------------------
 
@@ -289,7 +349,11 @@ class CostBuilder:
         total += term(xs[:, n], ref[:, n], ref[:, n - 1], gamma ** (n - 1))[0]
         if self.uses_value:
             assert self.value_spec is not None
-            if s.mode == "dmpc":
+            values = [casadi_value_expr(self.value_spec, m.value_input(xs[:, k], ref[:, k]), theta) for k in range(n + 1)]
+            if self.difference_stages:
+                for k in range(n):
+                    total += -(gamma**k) * (values[k + 1] - values[k])
+            elif s.mode == "dmpc":
                 rate = ca.Function(
                     "rate",
                     [self.x, self.u, self.ref, self.ref_next, self.theta],
@@ -297,6 +361,5 @@ class CostBuilder:
                 )
                 for k in range(n):
                     total += -(gamma**k) * m.dt * rate(xs[:, k], us[:, k], ref[:, k], ref[:, k + 1], theta)
-            s_n = m.value_input(xs[:, n], ref[:, n])
-            total += -s.terminal_value_weight * gamma**n * casadi_value_expr(self.value_spec, s_n, theta)
+            total += -s.terminal_value_weight * gamma**n * values[n]
         return total

@@ -17,12 +17,21 @@ QP_SOLVERS: tuple[str, ...] = ("hpipm", "qpoases", "osqp", "piqp", "proxqp", "da
 """CasADi ``conic`` plugins that pass this package's tests (``hpipm`` exploits the OCP structure). In the closed loops
 of ``benchmarks/mpc_speed.py`` every other plugin was 2-6x slower than ``hpipm``, and ``proxqp``'s answers to DMPC's
 QPs broke the constraints by about 1e-3 in most steps (each one a counted failure with a safe action)."""
-VALUE_CURVATURES: tuple[str, ...] = ("gauss_newton", "outer_product")
-"""How the QP approximates the Hessian of the terminal value term ``c = -w gamma^N V``.
+VALUE_CURVATURES: tuple[str, ...] = ("auto", "gauss_newton", "outer_product", "hessian")
+"""How the QP approximates the Hessian of a node's value term ``c = -omega V(s(x))`` (the terminal one, and with
+``value_stage="difference"`` every node's).
 
 ``"outer_product"``: ``g g^T`` with ``g = grad c``; ``"gauss_newton"``: the Gauss-Newton form of the least-squares
-rewrite ``c = (sqrt(c))^2``, i.e. ``g g^T / (2 max(c, value_curvature_floor))``. Both are PSD; the second stays
-scale-consistent (it does not grow with the square of the value's magnitude)."""
+rewrite ``c = (sqrt(c))^2``, i.e. ``g g^T / (2 max(c, value_curvature_floor))``. Both are PSD and rank one; the second
+stays scale-consistent (it does not grow with the square of the value's magnitude). ``"hessian"``: the generalised
+Gauss-Newton ``omega J_s^T (-d^2V/ds^2) J_s`` with the value's exact Hessian in its input, PSD only where ``V`` is
+concave, so it needs the input-convex value (``architecture="icnn"``); it gives every direction of the state the
+value's own curvature. ``"auto"``: ``"hessian"`` for a concave value, ``"gauss_newton"`` otherwise."""
+
+
+VALUE_STAGES: tuple[str, ...] = ("lie", "difference")
+"""The dmpc stage term ``-gamma^k * (value gained over step k)``: ``"lie"`` is the paper's first-order form
+``dt dV/dt (x_k, u_k)``; ``"difference"`` the exact gain ``V(x_(k+1)) - V(x_k)`` along the discrete model."""
 
 
 HPIPM_FAST_OPTIONS: dict[str, Any] = {"hpipm": {"res_m_max": 1e-8}}
@@ -55,12 +64,18 @@ class MpcSettings:
     """Levenberg-Marquardt damping added to the Gauss-Newton Hessian, ``mu * I``; > 0 keeps the QP strictly convex."""
     gamma: float = 0.98
     """Discount of the stage and terminal terms (``gamma^k``) in the reward and value modes, in (0, 1]."""
+    value_stage: str = "difference"
+    """dmpc only: the value's stage term, one of ``VALUE_STAGES``. The paper's Lie derivative is linear in the inputs
+    (the accelerations enter ``dV/dt`` only through ``f``), and for a curved value it overstates the gain of a step by
+    ``-dt^2 / 2 f^T (d^2V/ds^2) f``, which rewards fast motion as such. The exact difference has neither bias: summed
+    over the horizon it telescopes into value terms on the nodes, ``-(1 - gamma) gamma^(k-1) V(x_k)`` on
+    ``k = 1..N-1`` and ``-(gamma^(N-1) + w_T gamma^N) V(x_N)`` on the last, each as curved as the value is."""
     reward_weight: float = 0.0
     """dmpc only: weight of ``-reward`` added as a stage cost beside the value terms (0 is the paper's DMPC)."""
     terminal_value_weight: float = 1.0
     """Factor on the terminal value term ``-gamma^N V(x_N)`` in tdmpc and dmpc, >= 0."""
-    value_curvature: str = "gauss_newton"
-    """Hessian approximation of the terminal value term, one of ``VALUE_CURVATURES``."""
+    value_curvature: str = "auto"
+    """Hessian approximation of the value's node terms, one of ``VALUE_CURVATURES``."""
     value_curvature_floor: float = 0.05
     """Floor ``eps`` in ``max(c, eps)`` of the Gauss-Newton value curvature, > 0 (bounds the curvature near V = 0)."""
     input_damping: float = 0.0
@@ -99,6 +114,8 @@ class MpcSettings:
             raise ValueError(
                 f"MpcSettings.value_curvature={self.value_curvature!r} is not allowed; allowed: {VALUE_CURVATURES}."
             )
+        if self.value_stage not in VALUE_STAGES:
+            raise ValueError(f"MpcSettings.value_stage={self.value_stage!r} is not allowed; allowed: {VALUE_STAGES}.")
         if self.value_blas not in BLAS_BACKENDS:
             raise ValueError(f"MpcSettings.value_blas={self.value_blas!r} is not allowed; allowed: {BLAS_BACKENDS}.")
         if not isinstance(self.qp_options, Mapping):

@@ -380,7 +380,10 @@ class MpcSolver:
         costs = CostBuilder(m, settings, self._value_spec)
         gamma = settings.gamma
         dmpc = settings.mode == "dmpc"
+        lie = dmpc and not costs.difference_stages  # the Lie stage terms need Hessian-vector products
+        omega = costs.node_value_weights(n)  # the value's weight on every node (see CostBuilder.node_value_weights)
         n_cols = (n + 1 if dmpc else 1) if costs.uses_value else 0
+        exact = costs.uses_value and costs.curvature == "hessian"  # the value's input Hessians are inputs
         first = nx if eliminate_x0 else 0  # the first QP variable
 
         # Scalar (SX) code: the linearisation of everything but the value network, and the QP's assembly.
@@ -388,6 +391,11 @@ class MpcSolver:
         x0_s = ca.SX.sym("x0", nx)
         ref_s = ca.SX.sym("ref", nr, n + 1)
         v_s, g_s, hq_s = ca.SX.sym("V", 1, n_cols), ca.SX.sym("G", nv, n_cols), ca.SX.sym("HQ", nv, n_cols)
+        hs_s = ca.SX.sym("HS", nv, nv * n_cols if exact else 0)
+
+        def node_hessian(j: int) -> ca.SX:  # the value's input Hessian at value column j (zeros if not needed)
+            return hs_s[:, j * nv : (j + 1) * nv] if exact else ca.SX(nv, nv)
+
         w_lin = ca.vertcat(x0_s, w_s[nx:]) if eliminate_x0 else w_s  # the linearisation point
         xs = [w_lin[k * nz : k * nz + nx] for k in range(n)] + [w_lin[n * nz :]]
         us = [w_lin[k * nz + nx : (k + 1) * nz] for k in range(n)]
@@ -401,11 +409,18 @@ class MpcSolver:
             rdisc = gamma ** (k - 1) if k > 0 else 0.0  # the reward of step k-1 sits on x_k
             if k < n:
                 c, g, h = stage(xs[k], us[k], refs[k], refs[k + 1], rdisc)
-                if dmpc:
+                if lie:
                     cv, gv, hv = costs.value_stage_function()(
                         xs[k], us[k], refs[k], refs[k + 1], gamma**k, g_s[:, k], hq_s[:, k]
                     )
                     c, g, h = c + cv, g + gv, h + hv
+                elif dmpc:
+                    cv, gv, hv = costs.value_terminal_function()(
+                        xs[k], refs[k], omega[k], v_s[:, k], g_s[:, k], node_hessian(k)
+                    )
+                    # Node 0's term +V(x_0) is concave but x_0 is fixed: its curvature is left out.
+                    hv = hv if k > 0 else ca.SX(nx, nx)
+                    c, g, h = c + cv, g + ca.vertcat(gv, ca.SX(nu, 1)), h + ca.diagcat(hv, ca.SX(nu, nu))
                 x_next = f_d(xs[k], us[k])
                 jac = ca.densify(ca.jacobian(x_next, ca.vertcat(xs[k], us[k])))
                 gap_rows.append(jac)
@@ -413,7 +428,9 @@ class MpcSolver:
             else:
                 c, g, h = term(xs[n], refs[n], refs[n - 1], rdisc)
                 if costs.uses_value:
-                    cv, gv, hv = costs.value_terminal_function()(xs[n], refs[n], gamma**n, v_s[:, -1], g_s[:, -1])
+                    cv, gv, hv = costs.value_terminal_function()(
+                        xs[n], refs[n], omega[n], v_s[:, -1], g_s[:, -1], node_hessian(n_cols - 1)
+                    )
                     c, g, h = c + cv, g + gv, h + hv
             if k == 0 and eliminate_x0:
                 # x0 is fixed: only the input block of stage 0 is a QP variable.
@@ -441,14 +458,14 @@ class MpcSolver:
         else:
             lbx = ca.vertcat(x0_s - w_s[:nx], ca.DM(lb[nx:]) - w_s[nx:])
             ubx = ca.vertcat(x0_s - w_s[:nx], ca.DM(ub[nx:]) - w_s[nx:])
-        post = ca.Function("sqp_qp_data", [w_s, x0_s, ref_s, v_s, g_s, hq_s], [hess, grad, a_qp, gap, lbx, ubx, cost])
+        post = ca.Function("sqp_qp_data", [w_s, x0_s, ref_s, v_s, g_s, hq_s, hs_s], [hess, grad, a_qp, gap, lbx, ubx, cost])
 
         # Matrix (MX) code: the value network over all its query points at once, then the QP solver.
         w = ca.MX.sym("w", nw)
         x0 = ca.MX.sym("x0", nx)
         ref = ca.MX.sym("ref", nr, n + 1)
         theta = ca.MX.sym("theta", costs.n_theta)
-        v_m, g_m, hq_m = ca.MX(1, 0), ca.MX(nv, 0), ca.MX(nv, 0)
+        v_m, g_m, hq_m, hs_m = ca.MX(1, 0), ca.MX(nv, 0), ca.MX(nv, 0), ca.MX(nv, 0)
         if costs.uses_value:
             points = costs.value_points_function()
             if dmpc:
@@ -459,10 +476,12 @@ class MpcSolver:
                 s_cols, q_cols = m.value_input(xs[n], refs[n]), ca.SX.zeros(nv, 0)
             pre = ca.Function("value_points", [w_s, x0_s, ref_s], [s_cols, q_cols])
             s_m, q_m = pre(w, x0, ref)
-            v_m, g_m, hq_m = costs.value_oracle(s_m, theta, q_m if dmpc else None)
+            v_m, g_m, hq_m = costs.value_oracle(s_m, theta, q_m if lie else None)
             if hq_m is None:
                 hq_m = ca.MX.zeros(nv, n_cols)
-        outs = post(w, x0, ref, v_m, g_m, hq_m)
+            if exact:
+                hs_m = costs.value_hessian_oracle(s_m, theta)
+        outs = post(w, x0, ref, v_m, g_m, hq_m, hs_m)
         return ca.Function(
             "sqp_qp_data", [w, x0, ref, theta], outs, ["w", "x0", "ref", "theta"], ["h", "g", "a", "gap", "lbx", "ubx", "cost"]
         )

@@ -4,22 +4,40 @@ The MPC needs the critic ``V(s)`` inside its optimisation problem, and the criti
 So the CasADi copy takes the weights ``theta`` as an *input* of the function (the approach that do-mpc and l4casadi
 recommend for small MLPs): loading new weights only changes a parameter value, nothing is rebuilt.
 
-Both copies are built from one :class:`ValueSpec`:
+Both copies are built from one :class:`ValueSpec`. The net reads the scaled input ``s~ = s / input_scale`` and
+computes a scalar ``z(s~)`` with one of two architectures:
 
-* ``s_scaled = s / input_scale`` (a fixed per-input normalisation, a buffer in torch, a constant in CasADi);
-* hidden layers ``h = act(W h + b)`` with a smooth activation (``tanh`` or ``softplus``; never ReLU, the SQP needs
-  derivatives);
-* the output ``z = W h + b`` (one unit), then ``V = -output_scale * softplus(z)`` ("nonpositive", for tasks whose
-  rewards are all <= 0, so that the value cannot promise more than zero where it extrapolates) or
-  ``V = output_scale * z`` ("linear").
+* ``"mlp"``: hidden layers ``h = act(W h + b)`` with a smooth activation (``tanh`` or ``softplus``; never ReLU, the
+  SQP differentiates the value), then ``z = W h + b``: the paper's network.
+* ``"icnn"``: an input-convex network (Amos, Xu and Kolter, ICML 2017): ``h_0 = softplus(W_0 s~ + b_0)``,
+  ``h_i = softplus(W_i h_(i-1) + P_i s~ + b_i)`` with ``W_i >= 0`` elementwise, and ``z = W_L h + P_L s~ + b_L`` with
+  ``W_L >= 0``. A nonnegative sum of convex nondecreasing functions of convex functions is convex, so ``z`` is
+  convex in ``s~``. The nonnegative weights are ``softplus`` of free parameters in torch; the CasADi mirror reads the
+  nonnegative weights themselves (:meth:`ValueNet.mpc_parameters`).
 
-Parameter order (:func:`flat_parameters`): layer by layer from the input, each layer's weight matrix ``(out, in)``
-flattened row-major (torch's order) followed by its bias ``(out,)``. That is the order of ``net.parameters()``, so
-``torch.nn.utils.parameters_to_vector`` gives the same vector.
+Then the output, with the optional quadratic envelope ``q = envelope / 2 * |s~|^2``:
+
+* ``"nonpositive"``: ``V = -output_scale * softplus(z + q)``, for tasks whose rewards are all <= 0, so that the value
+  cannot promise more than zero where it extrapolates;
+* ``"linear"``: ``V = output_scale * (z - q)`` (``"mlp"``) or ``V = -output_scale * (z + q)`` (``"icnn"``, concave).
+
+Why the two additions. An MPC does not query the value where it was fitted: it searches the whole reachable set for
+the highest value, and a network that extrapolates upward off its data is where it goes (DMPC, which plans on the
+value alone, drives off the track there). With ``"icnn"`` and ``"nonpositive"``, ``V`` is concave in ``s~``: it has no
+local maxima apart from its global one, and it cannot rise again off the data once it falls. The envelope makes
+``-V`` grow at least quadratically in every direction, so that ``V`` has a bounded maximiser (a concave value without
+it can still rise towards 0 linearly off the data). ``z``'s affine part moves the envelope's centre, so only its
+curvature is fixed.
+
+MPC parameter order (:meth:`ValueNet.mpc_parameters`): layer by layer from the input, each layer's weight matrix
+``W`` ``(out, in)`` flattened row-major (torch's order), its bias ``(out,)``, then (``"icnn"``, layers after the first)
+its passthrough ``P`` ``(out, n_in)`` row-major. For ``"mlp"`` that is the order of ``net.parameters()``, so it equals
+:func:`flat_parameters`.
 """
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -29,6 +47,8 @@ import numpy as np
 import torch
 from torch import nn
 
+ARCHITECTURES: tuple[str, ...] = ("mlp", "icnn")
+"""The value networks (see the module docstring)."""
 ACTIVATIONS: tuple[str, ...] = ("tanh", "softplus")
 OUTPUTS: tuple[str, ...] = ("nonpositive", "linear")
 BLAS_BACKENDS: tuple[str, ...] = ("reference", "classic", "blasfeo")
@@ -38,20 +58,25 @@ BLAS_BACKENDS: tuple[str, ...] = ("reference", "classic", "blasfeo")
 
 @dataclass(frozen=True)
 class ValueSpec:
-    """Architecture of the value MLP, from which both the torch net and its CasADi mirror are built."""
+    """Architecture of the value network, from which both the torch net and its CasADi mirror are built."""
 
     n_in: int
     """Number of inputs (the prediction model's ``n_value``)."""
     net_arch: tuple[int, ...] = (64, 64)
-    """Hidden layer widths; ``()`` gives an affine value."""
+    """Hidden layer widths; ``()`` gives an affine ``z``."""
     activation: str = "tanh"
-    """Hidden activation, one of ``ACTIVATIONS`` (smooth ones only: the SQP differentiates the value)."""
+    """Hidden activation, one of ``ACTIVATIONS`` (smooth ones only: the SQP differentiates the value). ``"icnn"``
+    needs a convex nondecreasing one: ``"softplus"``."""
     output: str = "nonpositive"
-    """``"nonpositive"``: ``V = -output_scale * softplus(z)`` (all rewards <= 0); ``"linear"``: ``V = output_scale * z``."""
+    """``"nonpositive"``: ``V = -output_scale * softplus(z + q)`` (all rewards <= 0); ``"linear"``: see the module."""
     input_scale: tuple[float, ...] | None = None
     """Fixed per-input scale: the net reads ``s / input_scale``. ``None`` means ones."""
     output_scale: float = 1.0
     """Fixed factor on the output (the value's typical magnitude), so that the net's raw output stays of order 1."""
+    architecture: str = "mlp"
+    """One of ``ARCHITECTURES``: ``"mlp"`` (the paper's) or ``"icnn"`` (input-convex: a concave value)."""
+    envelope: float = 0.0
+    """Curvature ``kappa >= 0`` of the quadratic envelope ``q = kappa / 2 * |s~|^2`` in the scaled input (0: none)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_in, (int, np.integer)) and self.n_in >= 1):
@@ -60,8 +85,15 @@ class ValueSpec:
         if any(not isinstance(w, (int, np.integer)) or w < 1 for w in arch):
             raise ValueError(f"ValueSpec.net_arch={self.net_arch!r} must be a sequence of ints >= 1.")
         object.__setattr__(self, "net_arch", tuple(int(w) for w in arch))
+        if self.architecture not in ARCHITECTURES:
+            raise ValueError(f"ValueSpec.architecture={self.architecture!r} is not allowed; allowed: {ARCHITECTURES}.")
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"ValueSpec.activation={self.activation!r} is not allowed; allowed: {ACTIVATIONS}.")
+        if self.architecture == "icnn" and self.activation != "softplus":
+            raise ValueError(
+                f"ValueSpec.activation={self.activation!r} with architecture='icnn': an input-convex network needs a "
+                "convex nondecreasing activation; allowed: 'softplus'."
+            )
         if self.output not in OUTPUTS:
             raise ValueError(f"ValueSpec.output={self.output!r} is not allowed; allowed: {OUTPUTS}.")
         if self.input_scale is not None:
@@ -73,6 +105,9 @@ class ValueSpec:
             object.__setattr__(self, "input_scale", scale)
         if not (np.isfinite(self.output_scale) and self.output_scale > 0):
             raise ValueError(f"ValueSpec.output_scale={self.output_scale!r} must be finite and > 0.")
+        if not (isinstance(self.envelope, (int, float)) and math.isfinite(self.envelope) and self.envelope >= 0):
+            raise ValueError(f"ValueSpec.envelope={self.envelope!r} must be a finite number >= 0.")
+        object.__setattr__(self, "envelope", float(self.envelope))
 
     @property
     def scale(self) -> np.ndarray:
@@ -81,18 +116,36 @@ class ValueSpec:
 
     @property
     def layer_sizes(self) -> list[tuple[int, int]]:
-        """``(in, out)`` of every affine layer, the output layer included."""
+        """``(in, out)`` of every weight matrix ``W``, the output layer's included."""
         widths = [self.n_in, *self.net_arch, 1]
         return list(zip(widths[:-1], widths[1:], strict=True))
 
+    def has_passthrough(self, layer: int) -> bool:
+        """True if layer ``layer`` (0-based) reads the input through a passthrough ``P`` (``"icnn"``, after layer 0)."""
+        return self.architecture == "icnn" and layer > 0
+
     @property
     def n_params(self) -> int:
-        """Length of the flat parameter vector."""
-        return sum(i * o + o for i, o in self.layer_sizes)
+        """Length of the flat MPC parameter vector (and of the torch parameters)."""
+        return sum(i * o + o + (o * self.n_in if self.has_passthrough(k) else 0) for k, (i, o) in enumerate(self.layer_sizes))
+
+    @property
+    def concave(self) -> bool:
+        """True if ``V`` is concave in its input for any weights (``"icnn"``, either output)."""
+        return self.architecture == "icnn"
+
+    @property
+    def sign(self) -> float:
+        """``+1`` if ``V`` falls as ``z`` falls (``"mlp"``, ``"linear"``), else ``-1`` (``V`` falls as ``z`` rises)."""
+        return 1.0 if (self.architecture == "mlp" and self.output == "linear") else -1.0
+
+
+def _inverse_softplus(y: torch.Tensor) -> torch.Tensor:
+    return y + torch.log(-torch.expm1(-y))
 
 
 class ValueNet(nn.Module):
-    """The critic ``V(s)``: an MLP over the value input, mirrored by :func:`casadi_value`.
+    """The critic ``V(s)`` (see the module docstring), mirrored by :func:`casadi_value`.
 
     :param spec: the architecture (see :class:`ValueSpec`)
     """
@@ -100,25 +153,82 @@ class ValueNet(nn.Module):
     def __init__(self, spec: ValueSpec) -> None:
         super().__init__()
         self.spec = spec
-        layers: list[nn.Module] = []
-        for i, (n_in, n_out) in enumerate(spec.layer_sizes):
-            layers.append(nn.Linear(n_in, n_out))
-            if i < len(spec.layer_sizes) - 1:
-                layers.append(nn.Tanh() if spec.activation == "tanh" else nn.Softplus())
-        self.mlp = nn.Sequential(*layers)
+        if spec.architecture == "mlp":
+            layers: list[nn.Module] = []
+            for i, (n_in, n_out) in enumerate(spec.layer_sizes):
+                layers.append(nn.Linear(n_in, n_out))
+                if i < len(spec.layer_sizes) - 1:
+                    layers.append(nn.Tanh() if spec.activation == "tanh" else nn.Softplus())
+            self.mlp = nn.Sequential(*layers)
+        else:
+            self._init_icnn(spec)
         # A buffer: saved with the state dict and moved with .to(), but not a trained parameter.
         self.register_buffer("input_scale", torch.as_tensor(spec.scale, dtype=torch.float32))
 
+    def _init_icnn(self, spec: ValueSpec) -> None:
+        sizes = spec.layer_sizes
+        self.first = nn.Linear(sizes[0][0], sizes[0][1])
+        # Free parameters of the nonnegative weights W_i = softplus(raw_i), initialised so that W_i is about
+        # U(0.2, 1.8) / fan_in: each unit then sums its inputs' activations to order one.
+        raws = [torch.empty(o, i).uniform_(0.2, 1.8) / i for i, o in sizes[1:]]
+        self.raw_weights = nn.ParameterList([nn.Parameter(_inverse_softplus(w)) for w in raws])
+        self.passthrough = nn.ModuleList([nn.Linear(spec.n_in, o) for _, o in sizes[1:]])
+
+    def layers(self) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]]:
+        """``(W, b, P or None)`` of every layer, as the forward pass uses them (``"icnn"``: ``W = softplus(raw)``)."""
+        if self.spec.architecture == "mlp":
+            linears = [m for m in self.mlp if isinstance(m, nn.Linear)]
+            return [(m.weight, m.bias, None) for m in linears]
+        out = [(self.first.weight, self.first.bias, None)]
+        for raw, p in zip(self.raw_weights, self.passthrough, strict=True):
+            out.append((nn.functional.softplus(raw), p.bias, p.weight))
+        return out
+
+    def inner(self, s: torch.Tensor) -> torch.Tensor:
+        """``z(s~)`` (plus or minus the envelope, see :attr:`ValueSpec.sign`) of inputs ``(..., n_in)``, as ``(...,)``."""
+        spec = self.spec
+        x = s / self.input_scale
+        if spec.architecture == "mlp":
+            z = self.mlp(x).squeeze(-1)
+        else:
+            layers, h = self.layers(), x
+            for i, (w, b, p) in enumerate(layers):
+                a = nn.functional.linear(h, w, b) + (0 if p is None else nn.functional.linear(x, p))
+                h = nn.functional.softplus(a) if i < len(layers) - 1 else a
+            z = h.squeeze(-1)
+        if spec.envelope > 0:
+            z = z - spec.sign * 0.5 * spec.envelope * torch.sum(x * x, dim=-1)
+        return z
+
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         """Value ``(...,)`` of inputs ``(..., n_in)``."""
-        z = self.mlp(s / self.input_scale).squeeze(-1)
+        y = self.inner(s)
+        c = self.spec.output_scale
         if self.spec.output == "nonpositive":
-            return -self.spec.output_scale * nn.functional.softplus(z)
-        return self.spec.output_scale * z
+            return -c * nn.functional.softplus(y)
+        return self.spec.sign * c * y
+
+    def mpc_parameters(self) -> np.ndarray:
+        """The flat float64 vector ``(n_params,)`` that the CasADi mirror reads, in the order documented in this module
+        (for ``"mlp"`` equal to :func:`flat_parameters`)."""
+        parts: list[torch.Tensor] = []
+        with torch.no_grad():
+            for w, b, p in self.layers():
+                parts += [w.reshape(-1), b.reshape(-1)] + ([] if p is None else [p.reshape(-1)])
+            return torch.cat(parts).to(torch.float64).cpu().numpy()
+
+    def weight_norm(self) -> torch.Tensor:
+        """``sum |theta|^2`` over the weights the forward pass uses (for ``"icnn"`` the nonnegative ``W``, so that
+        weight decay shrinks them towards 0, not their free parameters towards ``softplus(0)``)."""
+        total = torch.zeros((), device=self.input_scale.device)
+        for w, b, p in self.layers():
+            total = total + torch.sum(w**2) + torch.sum(b**2) + (0 if p is None else torch.sum(p**2))
+        return total
 
 
 def flat_parameters(net: nn.Module) -> np.ndarray:
-    """The net's parameters as one float64 vector ``(n_params,)``, in the order documented in this module."""
+    """The net's torch parameters as one float64 vector, in ``net.parameters()`` order (the MPC reads
+    :meth:`ValueNet.mpc_parameters`, which equals this for ``"mlp"``)."""
     return torch.nn.utils.parameters_to_vector([p.detach() for p in net.parameters()]).to(torch.float64).cpu().numpy()
 
 
@@ -139,26 +249,50 @@ def _softplus(z: ca.SX | ca.MX) -> ca.SX | ca.MX:
     return ca.fmax(z, 0) + ca.log1p(ca.exp(-ca.fabs(z)))
 
 
+def _unpack(spec: ValueSpec, theta: ca.SX | ca.MX) -> list[tuple[ca.SX | ca.MX, ca.SX | ca.MX, ca.SX | ca.MX | None]]:
+    """``(W^T (in, out), b (out,), P^T (n_in, out) or None)`` of every layer from the flat MPC parameters."""
+    out, offset = [], 0
+    for k, (n_in, n_out) in enumerate(spec.layer_sizes):
+        # torch's row-major (out, in) read column-major is the transpose (in, out).
+        w_t = ca.reshape(theta[offset : offset + n_in * n_out], n_in, n_out)
+        offset += n_in * n_out
+        b = theta[offset : offset + n_out]
+        offset += n_out
+        p_t = None
+        if spec.has_passthrough(k):
+            p_t = ca.reshape(theta[offset : offset + spec.n_in * n_out], spec.n_in, n_out)
+            offset += spec.n_in * n_out
+        out.append((w_t, b, p_t))
+    return out
+
+
+def _output(spec: ValueSpec, y: ca.SX | ca.MX) -> ca.SX | ca.MX:
+    c = spec.output_scale
+    if spec.output == "nonpositive":
+        return -c * _softplus(y)
+    return spec.sign * c * y
+
+
 def casadi_value_expr(spec: ValueSpec, s: ca.SX | ca.MX, theta: ca.SX | ca.MX) -> ca.SX | ca.MX:
     """The value of input columns ``s (n_in, M)`` as a row ``(1, M)``, with weights ``theta (n_params,)``.
 
     Several columns are evaluated as one matrix product per layer, which is how the DMPC stage terms stay fast.
     """
-    h = s / ca.DM(spec.scale)
-    offset = 0
-    n_layers = len(spec.layer_sizes)
-    for i, (n_in, n_out) in enumerate(spec.layer_sizes):
-        # torch stores W (out, in) row-major; CasADi reshapes column-major, so read it as (in, out) and transpose.
-        w = ca.reshape(theta[offset : offset + n_in * n_out], n_in, n_out).T
-        offset += n_in * n_out
-        b = theta[offset : offset + n_out]
-        offset += n_out
-        h = ca.mtimes(w, h) + ca.repmat(b, 1, h.shape[1])
-        if i < n_layers - 1:
-            h = ca.tanh(h) if spec.activation == "tanh" else _softplus(h)
-    if spec.output == "nonpositive":
-        return -spec.output_scale * _softplus(h)
-    return spec.output_scale * h
+    x = s / ca.DM(spec.scale)
+    m = s.shape[1]
+    layers = _unpack(spec, theta)
+    h = x
+    for i, (w_t, b, p_t) in enumerate(layers):
+        a = ca.mtimes(w_t.T, h) + ca.repmat(b, 1, m)
+        if p_t is not None:
+            a = a + ca.mtimes(p_t.T, x)
+        if i < len(layers) - 1:
+            h = ca.tanh(a) if spec.activation == "tanh" else _softplus(a)
+        else:
+            h = a
+    if spec.envelope > 0:
+        h = h - spec.sign * 0.5 * spec.envelope * ca.sum1(x * x)
+    return _output(spec, h)
 
 
 def casadi_value(spec: ValueSpec, sym: type = ca.SX) -> ca.Function:
@@ -173,9 +307,9 @@ def casadi_value(spec: ValueSpec, sym: type = ca.SX) -> ca.Function:
 
 
 def _tanh(a: ca.MX) -> ca.MX:
-    # tanh through one exp: CasADi evaluates MX tanh elementwise at about 30 ns an entry on this 2-core VM and exp at
-    # about 13 ns, and the DMPC oracle at N = 20 takes 2 x 64 x 21 of them (that was a third of its time). The form
-    # 1 - 2 / (e^{2a} + 1) saturates cleanly (e^{2a} = inf gives 1) and differs from tanh by a few 1e-16.
+    # tanh through one exp: CasADi evaluates MX tanh elementwise at about 2.3 times the cost of an exp, and the DMPC
+    # oracle at N = 20 takes 2 x 64 x 21 of them. The form 1 - 2 / (e^{2a} + 1) saturates cleanly (e^{2a} = inf gives
+    # 1) and differs from tanh by a few 1e-16.
     return 1 - 2 / (ca.exp(2 * a) + 1)
 
 
@@ -195,12 +329,14 @@ def _act_second(spec: ValueSpec, h: ca.MX, d1: ca.MX, h_dot: ca.MX) -> ca.MX:
     return (1 - d1) * h_dot
 
 
-def _out_derivs(spec: ValueSpec, z: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
+def _out_derivs(spec: ValueSpec, y: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
+    # V, dV/dy and d2V/dy2 of the output map, elementwise.
     c = spec.output_scale
     if spec.output == "nonpositive":
-        sig = 1 / (1 + ca.exp(-z))
-        return -c * _softplus(z), -c * sig, -c * sig * (1 - sig)
-    return c * z, c * ca.DM.ones(z.shape), ca.DM.zeros(z.shape)
+        sig = 1 / (1 + ca.exp(-y))
+        return -c * _softplus(y), -c * sig, -c * sig * (1 - sig)
+    k = spec.sign * c
+    return k * y, k * ca.DM.ones(y.shape), ca.DM.zeros(y.shape)
 
 
 def available_blas(blas: str) -> str:
@@ -224,11 +360,10 @@ def casadi_value_oracle(
 
     :param spec: the architecture
     :param s: inputs ``(n_in, M)``
-    :param theta: weights ``(n_params,)``
+    :param theta: weights ``(n_params,)``, the MPC order (:meth:`ValueNet.mpc_parameters`)
     :param direction: directions ``q (n_in, M)`` for the Hessian-vector products, or None
     :param blas: kernel of the dense products, one of ``BLAS_BACKENDS`` (assumed available, see
-        :func:`available_blas`); with 21 columns of 64 (DMPC at N = 20) ``classic`` was 3.5x faster than
-        ``reference`` on a 2-core VM, and ``blasfeo`` (built for a generic target) only 1.2x
+        :func:`available_blas`)
     :return: ``V (1, M)``, ``G = dV/ds (n_in, M)``, ``HQ = d^2V/ds^2 q (n_in, M)`` or None
     """
     inv_scale = ca.DM(1.0 / spec.scale)
@@ -237,47 +372,68 @@ def casadi_value_oracle(
     def mtimes(a: ca.MX, b: ca.MX) -> ca.MX:
         return ca.mtimes(a, b) if blas == "reference" else ca.mtimes(a, b, blas)
 
-    weights, weights_t, biases = [], [], []
-    offset = 0
-    for n_in, n_out in spec.layer_sizes:
-        # torch's row-major W (out, in) read column-major is W^T (in, out): the backward pass uses it as it is.
-        w_t = ca.reshape(theta[offset : offset + n_in * n_out], n_in, n_out)
-        weights_t.append(w_t)
-        weights.append(w_t.T)
-        offset += n_in * n_out
-        biases.append(theta[offset : offset + n_out])
-        offset += n_out
+    layers = _unpack(spec, theta)
     hvp = direction is not None
-    h = s * ca.repmat(inv_scale, 1, m)
-    h_dot = direction * ca.repmat(inv_scale, 1, m) if hvp else None
+    x = s * ca.repmat(inv_scale, 1, m)
+    x_dot = direction * ca.repmat(inv_scale, 1, m) if hvp else None
+    h, h_dot = x, x_dot
     d1s, curv_dots = [], []
-    for w, b in zip(weights[:-1], biases[:-1], strict=True):
-        if hvp:
-            # One product for the primal and the tangent columns.
-            both = mtimes(w, ca.horzcat(h, h_dot))
-            a, a_dot = both[:, :m] + ca.repmat(b, 1, m), both[:, m:]
-        else:
-            a, a_dot = mtimes(w, h) + ca.repmat(b, 1, m), None
+    for w_t, b, p_t in layers[:-1]:
+        # One product for the primal and the tangent columns (and the passthrough's).
+        a, a_dot = _affine(mtimes, w_t, b, p_t, h, h_dot, x, x_dot, m)
         h, d1 = _act_derivs(spec, a)
         d1s.append(d1)
         if hvp:
             h_dot = d1 * a_dot
             curv_dots.append(_act_second(spec, h, d1, h_dot))  # act''(a) a_dot, for the backward tangent
-    w_out, w_out_t, b_out = weights[-1], weights_t[-1], biases[-1]
-    z = mtimes(w_out, h) + ca.repmat(b_out, 1, m)
-    v, dv, d2v = _out_derivs(spec, z)
-    # Backward: grad wrt the layer output, then through the activations; tangents alongside.
-    g = mtimes(w_out_t, dv)  # (width, M)
-    g_dot = mtimes(w_out_t, d2v * mtimes(w_out, h_dot)) if hvp else None
-    for i in range(len(weights) - 2, -1, -1):
+    w_out_t, b_out, p_out_t = layers[-1]
+    y, y_dot = _affine(mtimes, w_out_t, b_out, p_out_t, h, h_dot, x, x_dot, m)
+    kappa = spec.envelope
+    if kappa > 0:
+        y = y - spec.sign * 0.5 * kappa * ca.sum1(x * x)
+    # Backward from the output: the gradient of y w.r.t. the scaled input, and its tangent.
+    g = w_out_t  # dy/dh, (width, 1), the same for every column
+    gx = ca.repmat(p_out_t, 1, m) if p_out_t is not None else ca.MX.zeros(spec.n_in, m)
+    g = ca.repmat(g, 1, m)
+    g_dot = ca.MX.zeros(g.shape) if hvp else None
+    gx_dot = ca.MX.zeros(spec.n_in, m) if hvp else None
+    for i in range(len(layers) - 2, -1, -1):
         delta = g * d1s[i]
         delta_dot = g_dot * d1s[i] + g * curv_dots[i] if hvp else None
-        w_t = weights_t[i]
-        if hvp:
-            both = mtimes(w_t, ca.horzcat(delta, delta_dot))
-            g, g_dot = both[:, :m], both[:, m:]
-        else:
-            g = mtimes(w_t, delta)
-    grad = g * ca.repmat(inv_scale, 1, m)
-    hq = g_dot * ca.repmat(inv_scale, 1, m) if hvp else None
+        w_t, _, p_t = layers[i]
+        stacked = ca.horzcat(delta, delta_dot) if hvp else delta
+        back = mtimes(w_t, stacked)
+        if p_t is not None:
+            side = mtimes(p_t, stacked)
+            gx, gx_dot = gx + side[:, :m], (gx_dot + side[:, m:] if hvp else None)
+        g, g_dot = back[:, :m], (back[:, m:] if hvp else None)
+    grad_y = g + gx  # the first layer's W^T delta is w.r.t. the scaled input itself
+    grad_y_dot = g_dot + gx_dot if hvp else None
+    if kappa > 0:
+        grad_y = grad_y - spec.sign * kappa * x
+        grad_y_dot = grad_y_dot - spec.sign * kappa * x_dot if hvp else None
+    v, dv, d2v = _out_derivs(spec, y)
+    grad = ca.repmat(dv, spec.n_in, 1) * grad_y * ca.repmat(inv_scale, 1, m)
+    if not hvp:
+        return v, grad, None
+    y_rate = ca.sum1(grad_y * x_dot)  # dy along the direction, (1, M)
+    hq = (ca.repmat(d2v * y_rate, spec.n_in, 1) * grad_y + ca.repmat(dv, spec.n_in, 1) * grad_y_dot) * ca.repmat(
+        inv_scale, 1, m
+    )
     return v, grad, hq
+
+
+def _affine(mtimes, w_t, b, p_t, h, h_dot, x, x_dot, m):  # type: ignore[no-untyped-def]
+    # a = W h + b (+ P x) and its tangent a_dot = W h_dot (+ P x_dot), sharing one product per matrix.
+    w = w_t.T
+    if h_dot is None:
+        a = mtimes(w, h) + ca.repmat(b, 1, m)
+        if p_t is not None:
+            a = a + mtimes(p_t.T, x)
+        return a, None
+    both = mtimes(w, ca.horzcat(h, h_dot))
+    a, a_dot = both[:, :m] + ca.repmat(b, 1, m), both[:, m:]
+    if p_t is not None:
+        side = mtimes(p_t.T, ca.horzcat(x, x_dot))
+        a, a_dot = a + side[:, :m], a_dot + side[:, m:]
+    return a, a_dot

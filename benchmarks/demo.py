@@ -1,5 +1,5 @@
-"""`make demo`: train DVMPC on the UGV (dense reward, tau = 0.6, TDMPC roll-outs), then compare it with Naive and
-Expert MPC on the evaluation paths, print the table and write pictures to ``demo_out/``.
+"""`make demo`: train DVMPC on the UGV with the package defaults (dense reward, tau = 0.6, TDMPC roll-outs), then
+compare it with Naive and Expert MPC on the evaluation paths, print the table and write pictures to ``demo_out/``.
 
     python benchmarks/demo.py                 # 3,000 env steps, progress bar, TensorBoard logs in runs/
     python benchmarks/demo.py --steps 10000   # longer training
@@ -23,28 +23,31 @@ import numpy as np
 import torch as th
 from evaluation import ENV_IDS, EVAL_PATHS, EvalEpisode, baseline_policy, episode_scores, evaluate
 
-from sb3_dvmpc import DVMPC, MpcPolicy
+from sb3_dvmpc import DVMPC
+from sb3_dvmpc.policies import DEFAULT_HORIZON
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after choosing the file-only backend)
 
 CONTROLLERS: dict[str, dict[str, Any]] = {
     "naive": {"mode": "naive"},
+    "naive (N=5)": {"mode": "naive", "horizon": DEFAULT_HORIZON},
     "expert": {"mode": "expert"},
     "tdmpc": {"mode": "tdmpc"},
     "dmpc": {"mode": "dmpc"},
     "dmpc+reward": {"mode": "dmpc", "reward_weight": 1.0},
 }
-"""Evaluated controllers: the two baselines, and the learned value in the paper's two actors (DMPC also with the
-reward kept as a stage cost, the best variant measured in benchmarks/learning.py)."""
-COLORS = {"naive": "tab:red", "expert": "tab:green", "tdmpc": "tab:blue", "dmpc": "tab:purple", "dmpc+reward": "tab:orange"}
-
-
-def learned_policy(model: DVMPC, mode: str, **settings: Any) -> MpcPolicy:
-    """A copy of the trained policy as another actor (mode and MPC settings), with the learned critic."""
-    policy = MpcPolicy(**{**model.policy._get_constructor_parameters(), "mode": mode, **settings})
-    policy.load_state_dict(model.policy.state_dict())
-    return policy
+"""Evaluated controllers: the two baselines at their defaults (N = 20), Naive with the learned controllers' horizon
+(the same-settings control), and the learned value in the paper's two actors at the policy's defaults (DMPC also with
+the reward kept as a stage cost)."""
+COLORS = {
+    "naive": "tab:red",
+    "naive (N=5)": "tab:pink",
+    "expert": "tab:green",
+    "tdmpc": "tab:blue",
+    "dmpc": "tab:purple",
+    "dmpc+reward": "tab:orange",
+}
 
 
 def control_point(pose: np.ndarray, l: float) -> np.ndarray:  # noqa: E741
@@ -136,9 +139,8 @@ def main(argv: list[str] | None = None) -> None:
     for name, spec in CONTROLLERS.items():
         spec = dict(spec)
         mode = spec.pop("mode")
-        policy = (
-            baseline_policy(mode, "dense", args.tau) if mode in ("naive", "expert") else learned_policy(model, mode, **spec)
-        )
+        baseline = mode in ("naive", "expert")
+        policy = baseline_policy(mode, "dense", args.tau, **spec) if baseline else model.policy.clone(mode, **spec)
         results[name] = evaluate(policy, episodes, "dense", args.tau, record=True)
 
     print(f"\nTrained in {train_s:.0f} s ({args.steps} steps). Evaluation at tau = {args.tau} s (fixed starts):\n")

@@ -44,6 +44,8 @@ from sb3_dvmpc.policies import DEFAULT_HORIZON
 RESULTS = Path(__file__).resolve().parent / "results" / "learning.json"
 
 DMPC_R = {"name": "dmpc+reward", "mode": "dmpc", "reward_weight": 1.0}
+DMPC_LIE = {"name": "dmpc (lie)", "mode": "dmpc", "value_stage": "lie"}
+"""The paper's Lie-derivative stage term on the same value (the default DMPC uses the exact difference)."""
 SPARSE_ALGO: dict[str, Any] = {"gamma": 0.95, "beta": 1e-4, "value_prior_weight": 0.03, "value_prior_margin": 0.25}
 """Target 4's DVMPC arguments (zoo_configs/dvmpc.yml's sparse entry): gamma 0.95 (at 0.98 the value of staying
 outside the box, -0.5 / (1 - gamma), flattened the value into a plateau without a peak at the box in 3 of 5 seeds:
@@ -55,15 +57,16 @@ SPARSE_POLICY: dict[str, Any] = {"value_output_scale": 50.0, "sqp_iterations": 5
 value's output scale is 50; 5 damped SQP iterations and a small input regulariser keep the plans of a bumpy value
 steady (1 iteration left the track on 4 of 6 episodes at 20k steps)."""
 DMPC = {"name": "dmpc", "mode": "dmpc", "reward_weight": 0.0}
+TDMPC = {"name": "tdmpc", "mode": "tdmpc"}
 PRESETS: dict[str, dict[str, Any]] = {
     "target1": {"reward": "dense", "tau": 0.6, "steps": 3_000, "train_mode": "tdmpc", "eval_taus": [0.6],
-                "controllers": [{"name": "tdmpc", "mode": "tdmpc"}, DMPC_R]},
+                "controllers": [TDMPC, DMPC, DMPC_R]},
     "target2": {"reward": "dense", "tau": 0.6, "steps": 10_000, "train_mode": "tdmpc", "eval_taus": [0.6],
-                "controllers": [{"name": "tdmpc", "mode": "tdmpc"}, DMPC, DMPC_R]},
+                "controllers": [TDMPC, DMPC, DMPC_LIE, DMPC_R]},
     "target3": {"reward": "dense", "tau": 0.6, "steps": 10_000, "train_mode": "tdmpc", "eval_taus": [0.2, 0.6, 0.8],
-                "controllers": [{"name": "tdmpc", "mode": "tdmpc"}, DMPC_R]},
+                "controllers": [TDMPC, DMPC, DMPC_R]},
     "target4": {"reward": "sparse", "tau": 0.6, "steps": 20_000, "train_mode": "dmpc", "eval_taus": [0.6],
-                "controllers": [DMPC], "algo": SPARSE_ALGO, "policy": SPARSE_POLICY},
+                "controllers": [DMPC], "algo": {}, "policy": {}},
 }  # fmt: skip
 MIRROR = {"mirror_obs": "ugv_envs.symmetry:mirror_obs", "mirror_action": "ugv_envs.symmetry:mirror_action"}
 ALGO_DEFAULTS: dict[str, Any] = {"replay_buffer_kwargs": MIRROR}
@@ -139,12 +142,21 @@ def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
     policy_kwargs = {**cfg["policy"], "mode": cfg["train_mode"]}
     model = DVMPC("MpcPolicy", env, seed=seed, policy_kwargs=policy_kwargs, **cfg["algo"])
     curve = CurveCallback(cfg["curve_every"], cfg, cfg["controllers"][0])
+    episodes = eval_episodes(cfg["n_spread"])
+    untrained = {}
+    if cfg["untrained"]:
+        # The control for what learning adds: the same controllers on the initial (untrained) value, at the first
+        # evaluation tau. Numpy's global generator (the replay buffer's) is restored, so training is unchanged.
+        np_state = np.random.get_state()
+        for controller in cfg["controllers"]:
+            policy = eval_copy(model, controller, cfg["eval"])
+            untrained[controller["name"]] = evaluate(policy, episodes, cfg["reward"], cfg["eval_taus"][0])
+        np.random.set_state(np_state)
     t0 = time.perf_counter()
     model.learn(cfg["steps"], callback=curve)
     wall = time.perf_counter() - t0 - curve.eval_time
     if cfg.get("save_dir"):
         model.save(Path(cfg["save_dir"]) / f"{cfg['tag']}_seed{seed}.zip")
-    episodes = eval_episodes(cfg["n_spread"])
     evals: dict[str, Any] = {}
     for tau in cfg["eval_taus"]:
         for controller in cfg["controllers"]:
@@ -158,6 +170,7 @@ def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
         "train_failures": int(model.policy.solver.n_failures),
         "curve": curve.points,
         "evals": evals,
+        "untrained": untrained,
     }
 
 
@@ -214,6 +227,13 @@ def summarise(cfg: dict[str, Any], runs: list[dict[str, Any]], base: dict[str, A
                 "return_std": dict(zip(episodes, returns.std(axis=0).tolist(), strict=True)),
                 "inside_box_mean": dict(zip(episodes, inside.mean(axis=0).tolist(), strict=True)),
             }
+            if runs[0]["untrained"] and tau == cfg["eval_taus"][0]:
+                before = [episode_scores(r["untrained"][controller["name"]], naive, expert).mean() for r in runs]
+                entry["untrained_score_mean"] = float(np.mean(before))
+                entry["untrained_score_per_seed"] = [float(b) for b in before]
+                entry["untrained_terminations"] = int(
+                    sum(e["terminated"] for r in runs for e in r["untrained"][controller["name"]])
+                )
             solver = solver_of(cfg, controller)
             if solver:
                 same = base[baseline_key("naive", tau, solver)]
@@ -247,6 +267,8 @@ def print_table(tag: str, cfg: dict[str, Any], summary: dict[str, Any], base: di
         print(f"{key[:22]:<22}{s['score_mean']:>7.2f} +- {s['score_std']:<4.2f}{rets}{s['terminations']:>6}")
         line = f"{'':<22}per seed: {', '.join(f'{x:.2f}' for x in s['score_per_seed'])}; fixed starts: " \
                f"{s['score_fixed_starts_mean']:.2f}"  # fmt: skip
+        if "untrained_score_mean" in s:
+            line += f"; untrained {s['untrained_score_mean']:.2f} ({s['untrained_terminations']} off the track)"
         if "same_solver_naive_score" in s:
             line += (f"; naive with this solver scores {s['same_solver_naive_score']:.2f}, score vs it "
                      f"{s['score_vs_same_solver_naive']:.2f}")  # fmt: skip
@@ -272,6 +294,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--tag", default=None, help="name of this run in learning.json (default: the preset)")
     parser.add_argument("--save-dir", default=None, help="save each seed's model here (for benchmarks/diagnose.py)")
+    parser.add_argument("--no-untrained", action="store_true", help="skip scoring the untrained value (the control)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON file the run is merged into")
     args = parser.parse_args(argv)
 
@@ -287,6 +310,7 @@ def main(argv: list[str] | None = None) -> None:
         n_spread=args.n_spread,
         curve_every=args.curve_every,
         save_dir=args.save_dir,
+        untrained=not args.no_untrained,
         tag=args.tag or args.preset,
         preset=args.preset,
         command=" ".join(["python benchmarks/learning.py", *(argv if argv is not None else sys.argv[1:])]),

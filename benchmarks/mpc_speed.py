@@ -3,8 +3,10 @@
 Every row is a closed loop on the "curves" path at tau = 0 (an ideal turn response): 3 rounds of 100 control steps,
 interleaved over all rows so that they share the machine's load (episodes are restarted if they end early: with a
 random value the value modes may leave the track); qpOASES rows and those of the other offered plugins (OSQP,
-PIQP, DAQP, ProxQP, at N = 20) run one round. The value is a 2x64 tanh MLP,
-in two versions (column "value"):
+PIQP, DAQP, ProxQP, at N = 20) run one round. The value comes in two designs (column "design", see ``DESIGNS``):
+``mlp``, the paper's 2x64 tanh MLP with its rank-one curvature and Lie-derivative DMPC stages (every row but one block),
+and ``icnn``, the package default (the input-convex value with its exact curvature and difference stages, in a block of
+rows at N = 5, 10, 20, 40 beside the ``mlp`` rows of the same horizons); each in two versions (column "value"):
 
 * ``random``: fixed-seed random weights (the worst case for the QP: its gradient drives the tail of the plan into
   the velocity and acceleration bounds, so the interior point needs 5-7 iterations);
@@ -46,7 +48,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from sb3_dvmpc.mpc import HPIPM_FAST_OPTIONS, CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec, flat_parameters
+from sb3_dvmpc.mpc import HPIPM_FAST_OPTIONS, CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec
 from sb3_dvmpc.mpc.settings import MODES, VALUE_MODES
 from ugv_envs.prediction import UGVPredictionModel
 
@@ -56,6 +58,7 @@ DAMPING = 0.03
 
 
 _FITTED: dict[str, np.ndarray] = {}
+_FIT_STATS: dict[str, dict[str, Any]] = {}
 
 
 def value_label(mode: str, value: str) -> str:
@@ -68,14 +71,25 @@ def values_of(mode: str) -> tuple[str, ...]:
     return ("random", "fitted") if mode in VALUE_MODES else ("random",)
 
 
-def value_spec(model: UGVPredictionModel) -> ValueSpec:
-    return ValueSpec(model.n_value, (64, 64), input_scale=model.value_input_scale)
+DESIGNS: dict[str, dict[str, Any]] = {
+    "mlp": {"spec": {}, "settings": {"value_stage": "lie"}},
+    "icnn": {"spec": {"architecture": "icnn", "activation": "softplus", "envelope": 0.1}, "settings": {}},
+}
+"""The value designs timed: ``mlp``, the paper's (a 2x64 tanh MLP, rank-one Gauss-Newton curvature, Lie-derivative
+DMPC stages; the design before the concave value), and ``icnn``, the package default (an input-convex 2x64 softplus
+network with the envelope, its exact curvature, exact-difference DMPC stages)."""
 
 
-def fitted_value(model: UGVPredictionModel, seed: int = 0, episodes: int = 40, steps: int = 120) -> np.ndarray:
+def value_spec(model: UGVPredictionModel, design: str = "mlp") -> ValueSpec:
+    return ValueSpec(model.n_value, (64, 64), input_scale=model.value_input_scale, **DESIGNS[design]["spec"])
+
+
+def fitted_value(
+    model: UGVPredictionModel, seed: int = 0, episodes: int = 40, steps: int = 120, design: str = "mlp"
+) -> np.ndarray:
     """Weights fitted to Expert MPC's discounted dense-reward return from spread starts (cached per run)."""
-    if "weights" in _FITTED:
-        return _FITTED["weights"]
+    if design in _FITTED:
+        return _FITTED[design]
     gamma = MpcSettings().gamma
     env = gym.make("ugv_envs:UGV/PathTracking-v0", path="random", turn_time_constant=0.0, preview_steps=20)
     expert = MpcSolver(env.unwrapped.prediction_model(), MpcSettings(mode="expert"))
@@ -101,7 +115,7 @@ def fitted_value(model: UGVPredictionModel, seed: int = 0, episodes: int = 40, s
     torch.manual_seed(seed)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny full-batch steps: on a shared 2-core machine two threads were 25x slower
-    net = ValueNet(value_spec(model)).double()
+    net = ValueNet(value_spec(model, design)).double()
     x = torch.as_tensor(np.array(inputs), dtype=torch.float64)
     y = torch.as_tensor(np.array(targets), dtype=torch.float64)
     optimiser = torch.optim.Adam(net.parameters(), lr=3e-3)
@@ -111,22 +125,24 @@ def fitted_value(model: UGVPredictionModel, seed: int = 0, episodes: int = 40, s
         loss.backward()
         optimiser.step()
     torch.set_num_threads(threads)
-    _FITTED["weights"] = flat_parameters(net)
-    _FITTED["fit"] = {
+    _FITTED[design] = net.mpc_parameters()
+    _FIT_STATS[design] = {
         "samples": len(targets),
         "mse": float(loss.detach()),
         "target_mean": float(y.mean()),
         "target_min": float(y.min()),
     }
-    return _FITTED["weights"]
+    return _FITTED[design]
 
 
-def value_weights(model: UGVPredictionModel, value: str = "random", seed: int = 0) -> tuple[ValueSpec, np.ndarray]:
-    spec = value_spec(model)
+def value_weights(
+    model: UGVPredictionModel, value: str = "random", seed: int = 0, design: str = "mlp"
+) -> tuple[ValueSpec, np.ndarray]:
+    spec = value_spec(model, design)
     if value == "fitted":
-        return spec, fitted_value(model, seed)
+        return spec, fitted_value(model, seed, design=design)
     torch.manual_seed(seed)
-    return spec, flat_parameters(ValueNet(spec).double())
+    return spec, ValueNet(spec).double().mpc_parameters()
 
 
 def _env(n: int) -> gym.Env:
@@ -183,10 +199,11 @@ def rti_solver(
     value: str = "random",
     input_weight: float = 0.0,
     input_damping: float = 0.0,
+    design: str = "mlp",
 ) -> tuple[Any, dict[str, Any]]:
     """A built RTI solver as ``solve(obs, episode_start)`` and its row's labels."""
     model = _env(n).unwrapped.prediction_model()
-    spec, theta = value_weights(model, value)
+    spec, theta = value_weights(model, value, design=design)
     qp_options = HPIPM_FAST_OPTIONS if fast else {}
     settings = MpcSettings(
         mode=mode,
@@ -196,6 +213,7 @@ def rti_solver(
         qp_options=qp_options,
         input_weight=input_weight,
         input_damping=input_damping,
+        **DESIGNS[design]["settings"],
     )
     solver = MpcSolver(model, settings, spec)
     solver.set_value_parameters(theta)
@@ -208,7 +226,8 @@ def rti_solver(
     label = f"{qp_solver} (fast)" if fast else qp_solver
     label = f"{label} (u-reg {input_weight:g})" if input_weight > 0 else label
     label = f"{label} (damp {input_damping:g})" if input_damping > 0 else label
-    return solve, {"solver": label, "mode": mode, "value": value_label(mode, value), "N": n, "iterations_per_step": iterations}
+    labels = {"solver": label, "mode": mode, "value": value_label(mode, value), "N": n, "iterations_per_step": iterations}
+    return solve, {**labels, "design": design if mode in VALUE_MODES else "-"}
 
 
 class IpoptMpc:
@@ -216,7 +235,7 @@ class IpoptMpc:
 
     def __init__(self, model: UGVPredictionModel, mode: str, n: int, spec: ValueSpec, theta: np.ndarray) -> None:
         self.model, self.n = model, n
-        settings = MpcSettings(mode=mode, horizon=n)
+        settings = MpcSettings(mode=mode, horizon=n, **DESIGNS["mlp"]["settings"])
         solver = MpcSolver(model, settings, spec)
         f_d = solver._discrete_dynamics()  # the RTI's own discretisation
         costs = CostBuilder(model, settings, spec)
@@ -277,6 +296,7 @@ def ipopt_row(mode: str, n: int, steps: int) -> dict[str, Any]:
     mpc = IpoptMpc(model, mode, n, spec, theta)
     row = summarise(closed_loop(mpc, n, steps))
     labels = {"solver": "ipopt (converged)", "mode": mode, "value": value_label(mode, "random"), "N": n}
+    labels["design"] = "mlp" if mode in VALUE_MODES else "-"
     return {**labels, "iterations_per_step": None, **row}
 
 
@@ -311,7 +331,7 @@ def main() -> None:
     }
     rows = []
     header = (
-        f"{'solver':18s} {'mode':7s} {'value':7s} {'N':>3s} {'it':>3s} {'median':>8s} {'p95':>8s} {'cpu':>8s} "
+        f"{'solver':18s} {'mode':7s} {'design':6s} {'value':7s} {'N':>3s} {'it':>3s} {'median':>8s} {'p95':>8s} {'cpu':>8s} "
         f"{'cpu p95':>8s} {'warm p95':>8s} {'cold%':>5s} {'SQP it':>6s} {'fail':>4s} {'RMS m':>7s}"
     )
     print(header)
@@ -320,7 +340,8 @@ def main() -> None:
         rows.append(row)
         it = "-" if row["iterations_per_step"] is None else str(row["iterations_per_step"])
         print(
-            f"{row['solver']:18s} {row['mode']:7s} {row['value']:7s} {row['N']:3d} {it:>3s} {row['median_ms']:8.3f} "
+            f"{row['solver']:18s} {row['mode']:7s} {row['design']:6s} {row['value']:7s} {row['N']:3d} {it:>3s} "
+            f"{row['median_ms']:8.3f} "
             f"{row['p95_ms']:8.3f} {row['cpu_median_ms']:8.3f} {row['cpu_p95_ms']:8.3f} {row['warm_p95_ms']:8.3f} "
             f"{100 * row['cold_share']:5.1f} {row['sqp_iterations']:6.2f} "
             f"{row['failures']:4d} {row['tracking_rms']:7.4f}",
@@ -352,6 +373,13 @@ def main() -> None:
             for n in (10, 20, 40) if value == "fitted" else (20,):
                 damp = {"value": value, "input_damping": DAMPING}
                 specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, **damp})
+    # The default value design next to the paper's (the rows above), at every horizon, the default 5 included.
+    for mode in VALUE_MODES:
+        for value in ("random", "fitted"):
+            for n in (5, 10, 20, 40):
+                specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, "value": value, "design": "icnn"})
+            specs.append({"mode": mode, "qp_solver": "hpipm", "n": 5, "iterations": 1, "value": value})
+    specs += [{"mode": mode, "qp_solver": "hpipm", "n": 5, "iterations": 1} for mode in ("naive", "expert")]
     # The other offered plugins, at N = 20 (one round): speed, and how often their answer fails our own check.
     for qp_solver in ("osqp", "piqp", "daqp", "proxqp"):
         specs += [{"mode": mode, "qp_solver": qp_solver, "n": 20, "iterations": 1} for mode in MODES]
@@ -367,8 +395,10 @@ def main() -> None:
     for mode in MODES:
         show(ipopt_row(mode, 20, 60))
 
-    def find(mode: str, solver: str, n: int, it: int | None = 1, value: str = "random") -> dict[str, Any]:
-        value = value_label(mode, value)
+    def find(
+        mode: str, solver: str, n: int, it: int | None = 1, value: str = "random", design: str = "mlp"
+    ) -> dict[str, Any]:
+        value, design = value_label(mode, value), (design if mode in VALUE_MODES else "-")
         return next(
             r
             for r in rows
@@ -377,6 +407,7 @@ def main() -> None:
             and r["N"] == n
             and r["iterations_per_step"] == it
             and r["value"] == value
+            and r["design"] == design
         )
 
     summary: dict[str, Any] = {}
@@ -420,7 +451,19 @@ def main() -> None:
                     find(mode, damped, 40, value=value)["median_ms"] / find(mode, damped, 10, value=value)["median_ms"]
                 )
             summary[mode]["input_damping"][value_label(mode, value)] = entry
-    info["fitted_value"] = _FITTED.get("fit")
+        if mode in VALUE_MODES:
+            # The default design against the paper's, same run, same value version and horizon.
+            summary[mode]["icnn_design"] = {
+                f"{value}_N{n}": {
+                    "median_ms": find(mode, "hpipm", n, value=value, design="icnn")["median_ms"],
+                    "over_mlp": find(mode, "hpipm", n, value=value, design="icnn")["median_ms"]
+                    / find(mode, "hpipm", n, value=value)["median_ms"],
+                    "tracking_rms": find(mode, "hpipm", n, value=value, design="icnn")["tracking_rms"],
+                }
+                for value in ("random", "fitted")
+                for n in (5, 20)
+            }
+    info["fitted_value"] = dict(_FIT_STATS)
     info["loadavg_end"] = os.getloadavg()
     print(json.dumps(summary, indent=1))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

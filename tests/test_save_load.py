@@ -117,3 +117,25 @@ def test_policy_save_load(trained, tmp_path):
     a, _ = trained.policy.predict(obs, episode_start=np.array([True]))
     b, _ = policy.predict(obs, episode_start=np.array([True]))
     np.testing.assert_array_equal(a, b)
+
+
+def test_clone_copies_the_critic_into_another_actor_and_shares_nothing(trained):
+    policy = trained.policy
+    rng_before = th.random.get_rng_state()
+    copy = policy.clone("dmpc", horizon=4, reward_weight=0.5)
+    # Building the copy's networks did not move torch's global generator (training runs stay reproducible).
+    assert th.equal(th.random.get_rng_state(), rng_before)
+    assert copy.mode == "dmpc" and copy.settings.horizon == 4 and copy.settings.reward_weight == 0.5
+    assert policy.settings.horizon == 15 and policy.settings.reward_weight == 0.0
+    for name, value in policy.state_dict().items():
+        th.testing.assert_close(copy.state_dict()[name], value, rtol=0, atol=0)
+    np.testing.assert_array_equal(copy.solver.value_parameters, policy.solver.value_parameters)
+    # The copy has its own networks and solver: changing it leaves the original as it was.
+    with th.no_grad():
+        next(copy.value_net.parameters()).add_(1.0)
+    copy.sync_mpc()
+    assert not np.array_equal(copy.solver.value_parameters, policy.solver.value_parameters)
+    np.testing.assert_array_equal(policy.solver.value_parameters, policy.value_net.mpc_parameters())
+    assert copy.solver is not policy.solver and copy.prediction_model == policy.prediction_model
+    with pytest.raises(ValueError, match="Unknown MPC setting"):
+        policy.clone(horizn=3)

@@ -26,11 +26,15 @@ UGV/PathTracking-v0:
   policy_kwargs: |
     dict(
         mode="tdmpc",          # actor: reward stage cost + value as terminal cost (TDMPC); or naive, expert, dmpc
-        horizon=20,            # MPC horizon N in steps of dt = 0.1 s (at most the env's preview_steps = 20)
+        horizon=5,             # MPC horizon N in steps of dt = 0.1 s: the value carries the rest (README, horizon study)
         qp_solver="hpipm",     # CasADi conic plugin for the SQP's QPs; the paper used qpOASES ("qpoases")
         sqp_iterations=1,      # SQP iterations per control step; 1 is the paper's real-time iteration
         mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian (Section 3.2)
-        net_arch=[64, 64],     # hidden layers of the value MLP
+        net_arch=[64, 64],     # hidden layers of the value network
+        value_architecture="icnn",  # input-convex: V concave in its input, no spurious maximum off the data ("mlp": the paper's)
+        value_envelope=0.1,    # weak fixed quadratic envelope: V falls off the data, so its maximiser is bounded
+        value_curvature="auto",     # the value's exact (concave) Hessian in the QP, through a generalised Gauss-Newton
+        value_stage="difference",   # DMPC's stage term: the exact value gain of a step ("lie": the paper's Lie derivative)
     )
   replay_buffer_kwargs:        # the paper's symmetry augmentation: each batch also enters mirrored about the path
     mirror_obs: "ugv_envs.symmetry:mirror_obs"        # observation mirror (y_e, psi_e, omega, preview dy, ... negated)

@@ -15,6 +15,7 @@ Examples (the presets set reward, tau, steps and modes; ``--algo``/``--policy``/
     python benchmarks/learning.py target1 --policy sqp_iterations=5 --algo gradient_steps=3 --tag t1_sqp5_g3
     python benchmarks/learning.py target2 --eval reward_weight=1.0 --tag t2_rw1
     python benchmarks/learning.py target4 --env init_lateral=0.2 --tag t4_narrow   # training starts only
+    python benchmarks/learning.py target4 --algo action_noise_std=0.1 --tag t4_noise  # Gaussian exploration noise
 
 Knob values are parsed as Python literals (``net_arch=[64,64]``, ``mode='dmpc'``).
 """
@@ -37,6 +38,7 @@ import numpy as np
 import torch as th
 from evaluation import ENV_IDS, EVAL_PATHS, baseline_policy, episode_scores, eval_episodes, evaluate
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import NormalActionNoise
 
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.policies import DEFAULT_HORIZON
@@ -140,7 +142,12 @@ def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
     th.set_num_threads(1)
     env = gym.make(ENV_IDS[cfg["reward"]], **{**cfg.get("env", {}), "path": "random", "turn_time_constant": cfg["tau"]})
     policy_kwargs = {**cfg["policy"], "mode": cfg["train_mode"]}
-    model = DVMPC("MpcPolicy", env, seed=seed, policy_kwargs=policy_kwargs, **cfg["algo"])
+    algo = dict(cfg["algo"])
+    noise_std = algo.pop("action_noise_std", 0.0)
+    if noise_std > 0:  # Gaussian exploration noise on the normalised action (SB3's NormalActionNoise)
+        n_act = env.action_space.shape[0]
+        algo["action_noise"] = NormalActionNoise(np.zeros(n_act), noise_std * np.ones(n_act))
+    model = DVMPC("MpcPolicy", env, seed=seed, policy_kwargs=policy_kwargs, **algo)
     curve = CurveCallback(cfg["curve_every"], cfg, cfg["controllers"][0])
     episodes = eval_episodes(cfg["n_spread"])
     untrained = {}

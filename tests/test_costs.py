@@ -226,3 +226,25 @@ def test_hessian_curvature_is_the_generalised_gauss_newton_of_the_value() -> Non
 def test_hessian_curvature_refuses_a_value_that_is_not_concave() -> None:
     with pytest.raises(ValueError, match="architecture='icnn'"):
         CostBuilder(MODEL, MpcSettings(mode="tdmpc", value_curvature="hessian"), SPEC)
+
+
+def test_difference_stages_reuse_the_last_nodes_hessian_through_each_nodes_input_map() -> None:
+    """Node k's block is ``omega_k J_s(x_k)^T (-d^2V/ds^2 at x_N) J_s(x_k)`` (plus the damping mu)."""
+    n, mu, g = 3, 1e-3, 0.9
+    model = UGVPredictionModel(preview_steps=n)
+    theta = _concave_theta(2)
+    settings = MpcSettings(mode="dmpc", horizon=n, gamma=g, mu=mu, value_curvature="hessian")
+    solver = MpcSolver(model, settings, CONCAVE)
+    rng = np.random.default_rng(5)
+    w = rng.normal(0, 0.3, n * 7 + 5)
+    ref = np.cumsum(np.tile([[0.05], [0.0], [0.02]], (1, n + 1)), axis=1)
+    hess = np.array(solver.build_qp_data_function()(w, w[:5], ref, theta)[0])
+    x, s = ca.SX.sym("x", 5), ca.SX.sym("s", 5)
+    hess_v = ca.Function("H", [s], [ca.hessian(casadi_value_expr(CONCAVE, s, ca.DM(theta)), s)[0]])
+    x_n = w[n * 7 :]
+    h_last = -np.array(hess_v(np.array(model.value_input(ca.DM(x_n), ca.DM(ref[:, n]))).ravel()))
+    omega = CostBuilder(model, settings, CONCAVE).node_value_weights(n)
+    for k in range(1, n + 1):
+        jac = np.array(ca.Function("J", [x], [ca.jacobian(model.value_input(x, ca.DM(ref[:, k])), x)])(w[k * 7 : k * 7 + 5]))
+        block = hess[k * 7 : k * 7 + 5, k * 7 : k * 7 + 5] - mu * np.eye(5)
+        np.testing.assert_allclose(block, omega[k] * jac.T @ h_last @ jac, atol=1e-10, rtol=1e-9)

@@ -12,6 +12,7 @@ from sb3_dvmpc.mpc.value import (
     ValueSpec,
     casadi_value,
     casadi_value_expr,
+    casadi_value_hessian,
     casadi_value_oracle,
     flat_parameters,
     load_flat_parameters,
@@ -170,3 +171,24 @@ def test_spec_validation_names_allowed_values() -> None:
         ValueSpec(5, activation="tanh", architecture="icnn")
     with pytest.raises(ValueError, match="envelope"):
         ValueSpec(5, envelope=-1.0)
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=_name)
+def test_batched_hessian_matches_casadi_ad(spec: ValueSpec) -> None:
+    """The forward-Jacobian form of the input Hessian (and its V, G) against CasADi's AD, point by point."""
+    m, n = 4, spec.n_in
+    s_mx, th_mx = ca.MX.sym("S", n, m), ca.MX.sym("t", spec.n_params)
+    batched = ca.Function("h", [s_mx, th_mx], list(casadi_value_hessian(spec, s_mx, th_mx, "classic")))
+    theta = _random_net(spec, 5).mpc_parameters()
+    s1 = ca.SX.sym("s", n)
+    v1 = casadi_value_expr(spec, s1, ca.DM(theta))
+    single = ca.Function("r", [s1], [v1, ca.gradient(v1, s1), ca.hessian(v1, s1)[0]])
+    s = np.random.default_rng(6).normal(0.0, 1.2, size=(n, m))
+    v, g, hs = (np.array(a) for a in batched(s, theta))
+    for j in range(m):
+        v_ref, g_ref, h_ref = (np.array(a) for a in single(s[:, j]))
+        assert v[0, j] == pytest.approx(v_ref.item(), abs=1e-10, rel=1e-10)
+        np.testing.assert_allclose(g[:, j], g_ref.ravel(), atol=1e-10, rtol=1e-9)
+        np.testing.assert_allclose(hs[:, j * n : (j + 1) * n], h_ref, atol=1e-9, rtol=1e-8)
+        if spec.concave:
+            assert np.linalg.eigvalsh(h_ref).max() <= 1e-10 * max(1.0, np.abs(h_ref).max())

@@ -39,7 +39,7 @@ import numpy as np
 
 from .interface import PredictionModel
 from .settings import VALUE_MODES, MpcSettings
-from .value import ValueSpec, available_blas, casadi_value_expr, casadi_value_oracle
+from .value import ValueSpec, available_blas, casadi_value_expr, casadi_value_hessian, casadi_value_oracle
 
 REWARD_MODES: tuple[str, ...] = ("naive", "tdmpc")
 """Modes whose cost always contains the reward (dmpc too when ``reward_weight > 0``)."""
@@ -318,17 +318,11 @@ class CostBuilder:
             ["c", "g", "H"],
         )
 
-    def value_hessian_oracle(self, s: ca.MX, theta: ca.MX) -> ca.MX:
-        """``d^2V/ds^2`` of input columns ``s (n_value, M)`` as ``(n_value, n_value M)``, block ``j`` column ``i`` the
-        Hessian-vector product of point ``j`` with the unit vector ``e_i`` (from :func:`casadi_value_oracle`)."""
+    def value_hessian_oracle(self, s: ca.MX, theta: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
+        """``V (1, M)``, ``G (n_value, M)`` and ``d^2V/ds^2`` of input columns ``s (n_value, M)`` as
+        ``(n_value, n_value M)``, block ``j`` the Hessian at point ``j`` (see :func:`casadi_value_hessian`)."""
         assert self.value_spec is not None
-        n, m = s.shape
-        # Point-major repetition: column j n + i is point j with direction e_i.
-        s_rep = ca.repmat(s, n, 1)
-        s_rep = ca.reshape(s_rep, n, n * m)
-        directions = ca.repmat(ca.DM.eye(n), 1, m)
-        _, _, hq = casadi_value_oracle(self.value_spec, s_rep, theta, directions, available_blas(self.settings.value_blas))
-        return hq
+        return casadi_value_hessian(self.value_spec, s, theta, available_blas(self.settings.value_blas))
 
     # ---- the whole objective, for checks and the NLP baseline ----------------------------------------------------
 

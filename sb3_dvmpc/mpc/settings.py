@@ -24,9 +24,12 @@ VALUE_CURVATURES: tuple[str, ...] = ("auto", "gauss_newton", "outer_product", "h
 ``"outer_product"``: ``g g^T`` with ``g = grad c``; ``"gauss_newton"``: the Gauss-Newton form of the least-squares
 rewrite ``c = (sqrt(c))^2``, i.e. ``g g^T / (2 max(c, value_curvature_floor))``. Both are PSD and rank one; the second
 stays scale-consistent (it does not grow with the square of the value's magnitude). ``"hessian"``: the generalised
-Gauss-Newton ``omega J_s^T (-d^2V/ds^2) J_s`` with the value's exact Hessian in its input, PSD only where ``V`` is
-concave, so it needs the input-convex value (``architecture="icnn"``); it gives every direction of the state the
-value's own curvature. ``"auto"``: ``"hessian"`` for a concave value, ``"gauss_newton"`` otherwise."""
+Gauss-Newton ``omega_k J_s(x_k)^T (-d^2V/ds^2) J_s(x_k)`` with the value's exact input Hessian at the last node, PSD
+only where ``V`` is concave, so it needs the input-convex value (``architecture="icnn"``); it gives every direction of
+the state the value's own curvature. The interior nodes (difference stages, weights ``(1 - gamma) gamma^(k-1)``)
+reuse the last node's Hessian through their own input map: the Hessian moves the SQP's steps, not its fixed point, and
+an exact Hessian at every node costs one more forward Jacobian per node. ``"auto"``: ``"hessian"`` for a concave
+value, ``"gauss_newton"`` otherwise."""
 
 
 VALUE_STAGES: tuple[str, ...] = ("lie", "difference")

@@ -391,10 +391,9 @@ class MpcSolver:
         x0_s = ca.SX.sym("x0", nx)
         ref_s = ca.SX.sym("ref", nr, n + 1)
         v_s, g_s, hq_s = ca.SX.sym("V", 1, n_cols), ca.SX.sym("G", nv, n_cols), ca.SX.sym("HQ", nv, n_cols)
-        hs_s = ca.SX.sym("HS", nv, nv * n_cols if exact else 0)
-
-        def node_hessian(j: int) -> ca.SX:  # the value's input Hessian at value column j (zeros if not needed)
-            return hs_s[:, j * nv : (j + 1) * nv] if exact else ca.SX(nv, nv)
+        # The value's input Hessian at the last node, used at every node that has a value term ("hessian" curvature).
+        hs_s = ca.SX.sym("HS", nv, nv if exact else 0)
+        node_hessian = hs_s if exact else ca.SX(nv, nv)
 
         w_lin = ca.vertcat(x0_s, w_s[nx:]) if eliminate_x0 else w_s  # the linearisation point
         xs = [w_lin[k * nz : k * nz + nx] for k in range(n)] + [w_lin[n * nz :]]
@@ -403,6 +402,9 @@ class MpcSolver:
 
         f_d = self._discrete_dynamics()
         stage, term = costs.stage_function(), costs.terminal_function()
+        if costs.uses_value:
+            value_node = costs.value_terminal_function()
+            value_stage = costs.value_stage_function() if lie else None
         cost = 0
         h_blocks, g_blocks, gap_rows, gaps = [], [], [], []
         for k in range(n + 1):
@@ -410,14 +412,12 @@ class MpcSolver:
             if k < n:
                 c, g, h = stage(xs[k], us[k], refs[k], refs[k + 1], rdisc)
                 if lie:
-                    cv, gv, hv = costs.value_stage_function()(
+                    cv, gv, hv = value_stage(
                         xs[k], us[k], refs[k], refs[k + 1], gamma**k, g_s[:, k], hq_s[:, k]
                     )
                     c, g, h = c + cv, g + gv, h + hv
                 elif dmpc:
-                    cv, gv, hv = costs.value_terminal_function()(
-                        xs[k], refs[k], omega[k], v_s[:, k], g_s[:, k], node_hessian(k)
-                    )
+                    cv, gv, hv = value_node(xs[k], refs[k], omega[k], v_s[:, k], g_s[:, k], node_hessian)
                     # Node 0's term +V(x_0) is concave but x_0 is fixed: its curvature is left out.
                     hv = hv if k > 0 else ca.SX(nx, nx)
                     c, g, h = c + cv, g + ca.vertcat(gv, ca.SX(nu, 1)), h + ca.diagcat(hv, ca.SX(nu, nu))
@@ -428,9 +428,7 @@ class MpcSolver:
             else:
                 c, g, h = term(xs[n], refs[n], refs[n - 1], rdisc)
                 if costs.uses_value:
-                    cv, gv, hv = costs.value_terminal_function()(
-                        xs[n], refs[n], omega[n], v_s[:, -1], g_s[:, -1], node_hessian(n_cols - 1)
-                    )
+                    cv, gv, hv = value_node(xs[n], refs[n], omega[n], v_s[:, -1], g_s[:, -1], node_hessian)
                     c, g, h = c + cv, g + gv, h + hv
             if k == 0 and eliminate_x0:
                 # x0 is fixed: only the input block of stage 0 is a QP variable.
@@ -476,11 +474,15 @@ class MpcSolver:
                 s_cols, q_cols = m.value_input(xs[n], refs[n]), ca.SX.zeros(nv, 0)
             pre = ca.Function("value_points", [w_s, x0_s, ref_s], [s_cols, q_cols])
             s_m, q_m = pre(w, x0, ref)
-            v_m, g_m, hq_m = costs.value_oracle(s_m, theta, q_m if lie else None)
+            if exact and n_cols == 1:
+                v_m, g_m, hs_m = costs.value_hessian_oracle(s_m, theta)
+            else:
+                # The Lie stage terms need Hessian-vector products along the value input's rate.
+                v_m, g_m, hq_m = costs.value_oracle(s_m, theta, q_m if lie else None)
+                if exact:
+                    _, _, hs_m = costs.value_hessian_oracle(s_m[:, -1], theta)  # the last node's only
             if hq_m is None:
                 hq_m = ca.MX.zeros(nv, n_cols)
-            if exact:
-                hs_m = costs.value_hessian_oracle(s_m, theta)
         outs = post(w, x0, ref, v_m, g_m, hq_m, hs_m)
         return ca.Function(
             "sqp_qp_data", [w, x0, ref, theta], outs, ["w", "x0", "ref", "theta"], ["h", "g", "a", "gap", "lbx", "ubx", "cost"]

@@ -38,6 +38,7 @@ its passthrough ``P`` ``(out, n_in)`` row-major. For ``"mlp"`` that is the order
 from __future__ import annotations
 
 import math
+import os
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -46,6 +47,12 @@ import casadi as ca
 import numpy as np
 import torch
 from torch import nn
+
+# CasADi's bundled OpenBLAS (the "classic" kernel of the value's products) reads its thread count when it is first
+# loaded, at the value network's first product, after numpy's own OpenBLAS is loaded (so numpy is unaffected). Its
+# threads do not pay on the MPC's small products (64 x 64 by 64 x 105 for the DMPC Hessians at N = 20): on a 2-core
+# machine with the other core busy they stalled that product from about 0.5 ms to 5 ms. A user's setting is kept.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 ARCHITECTURES: tuple[str, ...] = ("mlp", "icnn")
 """The value networks (see the module docstring)."""
@@ -437,3 +444,87 @@ def _affine(mtimes, w_t, b, p_t, h, h_dot, x, x_dot, m):  # type: ignore[no-unty
         side = mtimes(p_t.T, ca.horzcat(x, x_dot))
         a, a_dot = a + side[:, :m], a_dot + side[:, m:]
     return a, a_dot
+
+
+def _repeat_columns(a: ca.MX, times: int) -> ca.MX:
+    # (r, M) -> (r, times M) with every column repeated `times` times in a row (point-major blocks).
+    return ca.reshape(ca.repmat(a, times, 1), a.shape[0], times * a.shape[1])
+
+
+def casadi_value_hessian(
+    spec: ValueSpec, s: ca.MX, theta: ca.MX, blas: str = "reference"
+) -> tuple[ca.MX, ca.MX, ca.MX]:
+    """Value, gradient and the exact input Hessian of ``M`` input columns, as matrix products.
+
+    For a network whose layers are ``a_i = W_i h_(i-1) + P_i s~ + b_i``, ``h_i = act(a_i)``, the Hessian of its
+    output is ``sum_i J_i^T diag(delta_i * act''(a_i)) J_i`` with the forward Jacobians ``J_i = da_i/ds~`` and the
+    backward sensitivities ``delta_i = dz/dh_i``: one forward pass of ``n_in`` tangents per point, instead of the
+    ``n_in`` forward-and-backward tangents of Hessian-vector products. For ``"icnn"`` every term is PSD
+    (``delta_i >= 0``, softplus'' > 0), so ``-d^2V/ds^2`` is PSD.
+
+    :param spec: the architecture
+    :param s: inputs ``(n_in, M)``
+    :param theta: weights ``(n_params,)``, the MPC order (:meth:`ValueNet.mpc_parameters`)
+    :param blas: kernel of the dense products (see :func:`casadi_value_oracle`)
+    :return: ``V (1, M)``, ``G = dV/ds (n_in, M)``, ``HS (n_in, n_in M)``: block ``j`` is the Hessian at point ``j``
+    """
+    n, m = spec.n_in, s.shape[1]
+
+    def mtimes(a: ca.MX, b: ca.MX) -> ca.MX:
+        return ca.mtimes(a, b) if blas == "reference" else ca.mtimes(a, b, blas)
+
+    layers = _unpack(spec, theta)
+    inv_scale = ca.DM(1.0 / spec.scale)
+    x = s * ca.repmat(inv_scale, 1, m)
+    # Forward: activations, and the Jacobians J_i (width_i, n M) of the pre-activations, point-major blocks.
+    h, pre, d1s, jacs = x, [], [], []
+    for i, (w_t, b, p_t) in enumerate(layers[:-1]):
+        a, _ = _affine(mtimes, w_t, b, p_t, h, None, x, None, m)
+        # J_i = W_i diag(act'(a_(i-1))) J_(i-1) + P_i, and J_0 = W_0 at every point.
+        jac = ca.repmat(w_t.T, 1, m) if i == 0 else mtimes(w_t.T, _repeat_columns(d1s[-1], n) * jacs[-1])
+        if p_t is not None:
+            jac = jac + ca.repmat(p_t.T, 1, m)
+        h, d1 = _act_derivs(spec, a)
+        pre.append(a)
+        d1s.append(d1)
+        jacs.append(jac)
+    y, _ = _affine(mtimes, *layers[-1], h, None, x, None, m)
+    kappa = spec.envelope
+    if kappa > 0:
+        y = y - spec.sign * 0.5 * kappa * ca.sum1(x * x)
+    # Backward: delta_i = dz/dh_i, the gradient, and the Hessian terms.
+    w_out_t, _, p_out_t = layers[-1]
+    delta = ca.repmat(w_out_t, 1, m)
+    grad_y = ca.repmat(p_out_t, 1, m) if p_out_t is not None else ca.MX.zeros(n, m)
+    hess_y = ca.MX.zeros(n, n * m)
+    for i in range(len(layers) - 2, -1, -1):
+        a, d1, jac = pre[i], d1s[i], jacs[i]
+        curv = delta * _act_curvature(spec, a, d1)  # delta_i * act''(a_i), (width, M)
+        weighted = _repeat_columns(curv, n) * jac
+        # Row b of block j: sum_k curv_kj J_kb(j) J_ka(j) for a = 0..n-1.
+        rows = [ca.sum1(_repeat_columns(weighted[:, list(range(bb, n * m, n))], n) * jac) for bb in range(n)]
+        hess_y = hess_y + ca.vertcat(*rows)
+        delta_pre = delta * d1
+        w_t, _, p_t = layers[i]
+        if p_t is not None:
+            grad_y = grad_y + mtimes(p_t, delta_pre)
+        delta = mtimes(w_t, delta_pre)
+    grad_y = grad_y + delta  # the first layer's W_0^T delta_0 is w.r.t. the scaled input
+    if kappa > 0:
+        grad_y = grad_y - spec.sign * kappa * x
+        hess_y = hess_y - spec.sign * kappa * ca.repmat(ca.DM.eye(n), 1, m)
+    v, dv, d2v = _out_derivs(spec, y)
+    # d2V/dx2 = V''(y) grad_y grad_y^T + V'(y) d2y/dx2, then to s: D (.) D with D = diag(1 / scale).
+    outer = _repeat_columns(grad_y, n) * ca.repmat(ca.reshape(grad_y, 1, n * m), n, 1)  # block j: g_j g_j^T
+    hess_x = ca.repmat(_repeat_columns(d2v, n), n, 1) * outer + ca.repmat(_repeat_columns(dv, n), n, 1) * hess_y
+    scale_rows = ca.repmat(inv_scale, 1, n * m)
+    scale_cols = ca.repmat(ca.reshape(ca.repmat(inv_scale, 1, m), 1, n * m), n, 1)
+    grad = ca.repmat(dv, n, 1) * grad_y * ca.repmat(inv_scale, 1, m)
+    return v, grad, hess_x * scale_rows * scale_cols
+
+
+def _act_curvature(spec: ValueSpec, a: ca.MX, d1: ca.MX) -> ca.MX:
+    # act''(a) from the first derivative: tanh'' = -2 tanh tanh', softplus'' = sigma (1 - sigma).
+    if spec.activation == "tanh":
+        return -2 * _tanh(a) * d1
+    return d1 * (1 - d1)

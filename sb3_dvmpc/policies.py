@@ -52,6 +52,14 @@ class MpcPolicy(BasePolicy):
     :param value_output_scale: Fixed factor on the value's output, of the order of the returns' magnitude
     :param value_input_scale: Fixed per-entry scale of the value input (``None``: the prediction model's
         ``value_input_scale`` attribute if it has one, else ones)
+    :param value_input_offset: Fixed per-entry centre of the value input, and of the envelope (``None``: the
+        prediction model's ``value_input_goal`` attribute if it has one, else zeros). With the input-convex value the
+        untrained value peaks there.
+    :param value_goal_peak: Put the value's global maximum at ``value_input_offset`` by construction (``"icnn"``
+        only; see :mod:`sb3_dvmpc.mpc.value`); ``None``: when the model names a goal and the value is input-convex.
+        Where the value peaks is what DMPC steers to and what data pins down least: along the path the true value
+        has a nearly flat ridge (ahead and slow is almost as good as on the reference), and a sparse reward's data
+        say nothing about it until the robot happens into the box.
     :param value_architecture: ``"icnn"`` (the default: an input-convex network, so that ``V`` is concave in its
         input and the MPC cannot find a second, spurious maximum off the data) or ``"mlp"`` (the paper's network;
         with ``value_envelope=0`` and ``value_stage="lie"`` it reproduces the paper's DMPC). See
@@ -80,6 +88,8 @@ class MpcPolicy(BasePolicy):
         value_output: str = "nonpositive",
         value_output_scale: float = 1.0,
         value_input_scale: tuple[float, ...] | list[float] | None = None,
+        value_input_offset: tuple[float, ...] | list[float] | None = None,
+        value_goal_peak: bool | None = None,
         value_architecture: str = "icnn",
         value_envelope: float = 0.1,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -107,7 +117,8 @@ class MpcPolicy(BasePolicy):
         if unknown:
             raise ValueError(
                 f"Unknown MpcPolicy keyword(s) {unknown}. Allowed: the policy's own (mode, net_arch, activation, "
-                f"value_output, value_output_scale, value_input_scale, value_architecture, value_envelope, optimizer_class, "
+                f"value_output, value_output_scale, value_input_scale, value_input_offset, value_goal_peak, "
+                f"value_architecture, value_envelope, optimizer_class, "
                 f"optimizer_kwargs) and the "
                 f"MpcSettings fields {list(_MPC_FIELDS)}."
             )
@@ -129,12 +140,20 @@ class MpcPolicy(BasePolicy):
         if value_input_scale is None:
             value_input_scale = getattr(prediction_model, "value_input_scale", None)
         self.value_input_scale = None if value_input_scale is None else tuple(float(s) for s in value_input_scale)
+        if value_input_offset is None:
+            value_input_offset = getattr(prediction_model, "value_input_goal", None)
+        self.value_input_offset = None if value_input_offset is None else tuple(float(s) for s in value_input_offset)
+        if value_goal_peak is None:
+            value_goal_peak = value_architecture == "icnn" and hasattr(prediction_model, "value_input_goal")
+        self.value_goal_peak = bool(value_goal_peak)
         self.value_spec = ValueSpec(
             n_in=int(prediction_model.n_value),
             net_arch=self.net_arch,
             activation=activation,
             output=value_output,
             input_scale=self.value_input_scale,
+            input_offset=self.value_input_offset,
+            goal_peak=self.value_goal_peak,
             output_scale=self.value_output_scale,
             architecture=value_architecture,
             envelope=self.value_envelope,
@@ -315,6 +334,8 @@ class MpcPolicy(BasePolicy):
             value_output=self.value_output,
             value_output_scale=self.value_output_scale,
             value_input_scale=self.value_input_scale,
+            value_input_offset=self.value_input_offset,
+            value_goal_peak=self.value_goal_peak,
             value_architecture=self.value_architecture,
             value_envelope=self.value_envelope,
             optimizer_class=self.optimizer_class,

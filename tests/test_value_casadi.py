@@ -25,6 +25,10 @@ SPECS = [
     ValueSpec(4, (), "tanh", "linear"),
     ValueSpec(5, (16, 16), "tanh", "nonpositive", envelope=0.7),
     ValueSpec(5, (16, 16), "softplus", "nonpositive", (0.5, 0.5, 1.0, 0.5, 1.0), 2.0, "icnn", envelope=1.0),
+    ValueSpec(5, (8, 8), "softplus", "nonpositive", (0.5, 0.5, 1.0, 0.5, 1.0), 1.5, "icnn", 0.2, (0.1, 0, 0, 0.5, -0.2)),
+    ValueSpec(3, (8,), "tanh", "linear", input_offset=(1.0, -2.0, 0.5)),
+    ValueSpec(5, (16, 16), "softplus", "nonpositive", (0.5, 0.5, 1.0, 0.5, 1.0), 2.0, "icnn", 0.1, (0, 0, 0, 0.5, 0), True),
+    ValueSpec(3, (8, 8, 8), "softplus", "linear", None, 1.0, "icnn", 0.0, (0.25, 0.0, -0.5), True),
     ValueSpec(3, (8, 8, 8), "softplus", "linear", output_scale=0.5, architecture="icnn", envelope=0.3),
     ValueSpec(4, (), "softplus", "linear", architecture="icnn"),
 ]
@@ -32,7 +36,8 @@ CONCAVE = [s for s in SPECS if s.architecture == "icnn"]
 
 
 def _name(spec: ValueSpec) -> str:
-    return f"{spec.architecture}-{spec.net_arch}-{spec.activation}-{spec.output}-env{spec.envelope}"
+    peak = "-peak" if spec.goal_peak else ""
+    return f"{spec.architecture}-{spec.net_arch}-{spec.activation}-{spec.output}-env{spec.envelope}{peak}"
 
 
 def _random_net(spec: ValueSpec, seed: int) -> ValueNet:
@@ -192,3 +197,41 @@ def test_batched_hessian_matches_casadi_ad(spec: ValueSpec) -> None:
         np.testing.assert_allclose(hs[:, j * n : (j + 1) * n], h_ref, atol=1e-9, rtol=1e-8)
         if spec.concave:
             assert np.linalg.eigvalsh(h_ref).max() <= 1e-10 * max(1.0, np.abs(h_ref).max())
+
+
+def test_input_offset_shifts_the_value_and_the_untrained_icnn_has_no_passthrough() -> None:
+    """``V_offset(s + offset) == V(s)`` for the same weights, and the input-convex net starts with ``P_i = 0``."""
+    offset = (0.1, -0.2, 0.0, 0.5, 0.3)
+    plain = ValueSpec(5, (8, 8), "softplus", "nonpositive", None, 2.0, "icnn", 0.3)
+    shifted = ValueSpec(5, (8, 8), "softplus", "nonpositive", None, 2.0, "icnn", 0.3, offset)
+    torch.manual_seed(0)
+    net = ValueNet(shifted).double()
+    assert all(torch.count_nonzero(p.weight) == 0 for p in net.passthrough)
+    other = ValueNet(plain).double()
+    other.load_state_dict({k: v for k, v in net.state_dict().items() if k != "input_offset"}, strict=False)
+    s = torch.as_tensor(np.random.default_rng(0).normal(size=(50, 5)))
+    with torch.no_grad():
+        torch.testing.assert_close(net(s + net.input_offset), other(s), rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="input_offset"):
+        ValueSpec(5, input_offset=(0.0, 1.0))
+
+
+@pytest.mark.parametrize("spec", [s for s in SPECS if s.goal_peak], ids=_name)
+def test_goal_peak_puts_the_global_maximum_at_the_offset(spec: ValueSpec) -> None:
+    """For any weights: ``V(offset) >= V(s)`` everywhere, ``dV/ds (offset) = 0``, and the level is the output bias."""
+    offset = torch.as_tensor(spec.offset)[None]
+    for seed in range(3):
+        net = _random_net(spec, seed)
+        s = offset + torch.as_tensor(np.random.default_rng(seed).normal(0.0, 2.0, size=(4000, spec.n_in)))
+        with torch.no_grad():
+            assert torch.all(net(s) <= net(offset) + 1e-12)
+        at = offset.clone().requires_grad_(True)
+        (grad,) = torch.autograd.grad(net(at).sum(), at)
+        assert grad.abs().max().item() < 1e-10
+        with torch.no_grad():
+            assert net.inner(offset).item() == pytest.approx(net.layers()[-1][1].item(), abs=1e-12)
+
+
+def test_goal_peak_needs_an_input_convex_net() -> None:
+    with pytest.raises(ValueError, match="goal_peak=True needs architecture='icnn'"):
+        ValueSpec(5, goal_peak=True)

@@ -27,6 +27,7 @@ import numpy as np
 from ugv_envs import symmetry
 from ugv_envs.frenet import CMD_SLICE, PREVIEW_START
 from ugv_envs.model import NU, NX, UnicycleParams, casadi_dynamics, command_to_action
+from ugv_envs.paths import V_REF
 
 VALUE_INDEX: tuple[int, ...] = (0, 1, 2, 5, 6)
 """Observation entries that form the value input."""
@@ -60,6 +61,9 @@ class UGVPredictionModel:
     n_value: int = 5
     value_input_scale: tuple[float, ...] = (0.5, 0.5, 1.0, 0.5, 1.0)
     """Typical magnitudes of the value input, a suggested ``ValueSpec.input_scale``."""
+    value_input_goal: tuple[float, ...] = (0.0, 0.0, 0.0, V_REF, 0.0)
+    """The value input of the tracking goal: the control point on the reference pose, with its heading, at the
+    reference speed, not turning (the mirror image of itself)."""
 
     def __init__(self, params: UnicycleParams | None = None, preview_steps: int = 20, reward: str = "dense") -> None:
         if reward not in REWARDS:

@@ -109,6 +109,12 @@ class PredictionModel(Protocol):
     # def action_function(self) -> ca.Function:
     #     """``action_from_plan`` as ``Function([x0 (nx,), u0 (nu,)], [action (n_act,)])``."""
 
+    # Optional hints for the value network (absent: ones and zeros):
+    # value_input_scale: tuple[float, ...]   # typical magnitude of each value input (the net reads it scaled)
+    # value_input_goal: tuple[float, ...]    # the value input where the task is done, if there is one such point (the
+    #                                        # net's input is centred there, and the untrained input-convex value peaks
+    #                                        # there); must be a fixed point of mirror_obs when the model has one
+
     # Optional: symmetry maps for replay augmentation. Absent means no augmentation.
     # def mirror_obs(self, obs: np.ndarray) -> np.ndarray: ...
     # def mirror_action(self, action: np.ndarray) -> np.ndarray: ...

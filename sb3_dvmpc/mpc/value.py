@@ -4,8 +4,8 @@ The MPC needs the critic ``V(s)`` inside its optimisation problem, and the criti
 So the CasADi copy takes the weights ``theta`` as an *input* of the function (the approach that do-mpc and l4casadi
 recommend for small MLPs): loading new weights only changes a parameter value, nothing is rebuilt.
 
-Both copies are built from one :class:`ValueSpec`. The net reads the scaled input ``s~ = s / input_scale`` and
-computes a scalar ``z(s~)`` with one of two architectures:
+Both copies are built from one :class:`ValueSpec`. The net reads the scaled input ``s~ = (s - input_offset) /
+input_scale`` and computes a scalar ``z(s~)`` with one of two architectures:
 
 * ``"mlp"``: hidden layers ``h = act(W h + b)`` with a smooth activation (``tanh`` or ``softplus``; never ReLU, the
   SQP differentiates the value), then ``z = W h + b``: the paper's network.
@@ -27,7 +27,10 @@ value alone, drives off the track there). With ``"icnn"`` and ``"nonpositive"``,
 local maxima apart from its global one, and it cannot rise again off the data once it falls. The envelope makes
 ``-V`` grow at least quadratically in every direction, so that ``V`` has a bounded maximiser (a concave value without
 it can still rise towards 0 linearly off the data). ``z``'s affine part moves the envelope's centre, so only its
-curvature is fixed.
+curvature is fixed. The input offset is the task's goal when the prediction model names one (``value_input_goal``),
+and the input-convex net's passthroughs start at zero: the untrained value then peaks at the goal (a weak,
+optimistic prior at the one place the task defines), so that a sparse-reward DMPC heads for the goal from its first
+episode instead of settling wherever an untrained net happens to peak.
 
 MPC parameter order (:meth:`ValueNet.mpc_parameters`): layer by layer from the input, each layer's weight matrix
 ``W`` ``(out, in)`` flattened row-major (torch's order), its bias ``(out,)``, then (``"icnn"``, layers after the first)
@@ -77,13 +80,18 @@ class ValueSpec:
     output: str = "nonpositive"
     """``"nonpositive"``: ``V = -output_scale * softplus(z + q)`` (all rewards <= 0); ``"linear"``: see the module."""
     input_scale: tuple[float, ...] | None = None
-    """Fixed per-input scale: the net reads ``s / input_scale``. ``None`` means ones."""
+    """Fixed per-input scale: the net reads ``(s - input_offset) / input_scale``. ``None`` means ones."""
     output_scale: float = 1.0
     """Fixed factor on the output (the value's typical magnitude), so that the net's raw output stays of order 1."""
     architecture: str = "mlp"
     """One of ``ARCHITECTURES``: ``"mlp"`` (the paper's) or ``"icnn"`` (input-convex: a concave value)."""
     envelope: float = 0.0
     """Curvature ``kappa >= 0`` of the quadratic envelope ``q = kappa / 2 * |s~|^2`` in the scaled input (0: none)."""
+    input_offset: tuple[float, ...] | None = None
+    """Fixed per-input offset, the centre of the scaled input (and of the envelope). ``None`` means zeros."""
+    goal_peak: bool = False
+    """``"icnn"`` only: put the value's global maximum at the input offset (the task's goal) by construction, with
+    ``z`` replaced by its Bregman divergence from the offset plus the output bias (see the module docstring)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_in, (int, np.integer)) and self.n_in >= 1):
@@ -101,6 +109,11 @@ class ValueSpec:
                 f"ValueSpec.activation={self.activation!r} with architecture='icnn': an input-convex network needs a "
                 "convex nondecreasing activation; allowed: 'softplus'."
             )
+        if self.goal_peak and self.architecture != "icnn":
+            raise ValueError(
+                f"ValueSpec.goal_peak=True needs architecture='icnn' (a convex z, whose Bregman divergence is >= 0), not "
+                f"{self.architecture!r}."
+            )
         if self.output not in OUTPUTS:
             raise ValueError(f"ValueSpec.output={self.output!r} is not allowed; allowed: {OUTPUTS}.")
         if self.input_scale is not None:
@@ -110,6 +123,11 @@ class ValueSpec:
                     f"ValueSpec.input_scale={self.input_scale!r} must hold n_in={self.n_in} finite positive numbers."
                 )
             object.__setattr__(self, "input_scale", scale)
+        if self.input_offset is not None:
+            offset = tuple(float(s) for s in self.input_offset)
+            if len(offset) != self.n_in or not all(np.isfinite(s) for s in offset):
+                raise ValueError(f"ValueSpec.input_offset={self.input_offset!r} must hold n_in={self.n_in} finite numbers.")
+            object.__setattr__(self, "input_offset", offset)
         if not (np.isfinite(self.output_scale) and self.output_scale > 0):
             raise ValueError(f"ValueSpec.output_scale={self.output_scale!r} must be finite and > 0.")
         if not (isinstance(self.envelope, (int, float)) and math.isfinite(self.envelope) and self.envelope >= 0):
@@ -120,6 +138,11 @@ class ValueSpec:
     def scale(self) -> np.ndarray:
         """The input scale as an array ``(n_in,)``."""
         return np.ones(self.n_in) if self.input_scale is None else np.asarray(self.input_scale, dtype=float)
+
+    @property
+    def offset(self) -> np.ndarray:
+        """The input offset as an array ``(n_in,)``."""
+        return np.zeros(self.n_in) if self.input_offset is None else np.asarray(self.input_offset, dtype=float)
 
     @property
     def layer_sizes(self) -> list[tuple[int, int]]:
@@ -171,6 +194,7 @@ class ValueNet(nn.Module):
             self._init_icnn(spec)
         # A buffer: saved with the state dict and moved with .to(), but not a trained parameter.
         self.register_buffer("input_scale", torch.as_tensor(spec.scale, dtype=torch.float32))
+        self.register_buffer("input_offset", torch.as_tensor(spec.offset, dtype=torch.float32))
 
     def _init_icnn(self, spec: ValueSpec) -> None:
         sizes = spec.layer_sizes
@@ -180,6 +204,10 @@ class ValueNet(nn.Module):
         raws = [torch.empty(o, i).uniform_(0.2, 1.8) / i for i, o in sizes[1:]]
         self.raw_weights = nn.ParameterList([nn.Parameter(_inverse_softplus(w)) for w in raws])
         self.passthrough = nn.ModuleList([nn.Linear(spec.n_in, o) for _, o in sizes[1:]])
+        # Zero passthroughs: the untrained z is nearly flat, so the untrained value peaks at the input's centre.
+        with torch.no_grad():
+            for p in self.passthrough:
+                p.weight.zero_()
 
     def layers(self) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]]:
         """``(W, b, P or None)`` of every layer, as the forward pass uses them (``"icnn"``: ``W = softplus(raw)``)."""
@@ -194,18 +222,32 @@ class ValueNet(nn.Module):
     def inner(self, s: torch.Tensor) -> torch.Tensor:
         """``z(s~)`` (plus or minus the envelope, see :attr:`ValueSpec.sign`) of inputs ``(..., n_in)``, as ``(...,)``."""
         spec = self.spec
-        x = s / self.input_scale
-        if spec.architecture == "mlp":
-            z = self.mlp(x).squeeze(-1)
-        else:
-            layers, h = self.layers(), x
-            for i, (w, b, p) in enumerate(layers):
-                a = nn.functional.linear(h, w, b) + (0 if p is None else nn.functional.linear(x, p))
-                h = nn.functional.softplus(a) if i < len(layers) - 1 else a
-            z = h.squeeze(-1)
+        x = (s - self.input_offset) / self.input_scale
+        z = self.mlp(x).squeeze(-1) if spec.architecture == "mlp" else self._icnn(x)
+        if spec.goal_peak:
+            # z(x) - z(0) - dz/dx(0) x + b_out: convex, its minimum b_out at x = 0 (the offset).
+            z0, g0 = self._at_offset()
+            z = z - z0 - torch.sum(x * g0, dim=-1) + self.layers()[-1][1].squeeze(-1)
         if spec.envelope > 0:
             z = z - spec.sign * 0.5 * spec.envelope * torch.sum(x * x, dim=-1)
         return z
+
+    def _icnn(self, x: torch.Tensor) -> torch.Tensor:
+        layers, h = self.layers(), x
+        for i, (w, b, p) in enumerate(layers):
+            a = nn.functional.linear(h, w, b) + (0 if p is None else nn.functional.linear(x, p))
+            h = nn.functional.softplus(a) if i < len(layers) - 1 else a
+        return h.squeeze(-1)
+
+    def _at_offset(self) -> tuple[torch.Tensor, torch.Tensor]:
+        # z and dz/dx at x = 0; differentiable in the weights when the caller records gradients (training).
+        outer = torch.is_grad_enabled()
+        with torch.enable_grad():
+            x0 = torch.zeros(1, self.spec.n_in, dtype=self.input_scale.dtype, device=self.input_scale.device)
+            x0.requires_grad_(True)
+            z0 = self._icnn(x0).sum()
+            (g0,) = torch.autograd.grad(z0, x0, create_graph=outer)
+        return (z0, g0[0]) if outer else (z0.detach(), g0[0].detach())
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         """Value ``(...,)`` of inputs ``(..., n_in)``."""
@@ -280,13 +322,40 @@ def _output(spec: ValueSpec, y: ca.SX | ca.MX) -> ca.SX | ca.MX:
     return spec.sign * c * y
 
 
+def _at_offset(spec: ValueSpec, layers: list, mtimes=ca.mtimes) -> tuple:  # type: ignore[no-untyped-def, type-arg]
+    """``z(0)`` and ``dz/dx (0)`` (``(n_in, 1)``) of the raw network at the offset, by a forward and a backward pass."""
+    h = ca.DM.zeros(spec.n_in, 1)
+    d1s = []
+    for w_t, b, _ in layers[:-1]:
+        h, d1 = _act_derivs(spec, mtimes(w_t.T, h) + b)  # the passthrough's P x vanishes at x = 0
+        d1s.append(d1)
+    w_out_t, b_out, p_out_t = layers[-1]
+    z0 = mtimes(w_out_t.T, h) + b_out
+    g, gx = w_out_t, (p_out_t if p_out_t is not None else ca.DM.zeros(spec.n_in, 1))
+    for i in range(len(layers) - 2, -1, -1):
+        delta = g * d1s[i]
+        w_t, _, p_t = layers[i]
+        if p_t is not None:
+            gx = gx + mtimes(p_t, delta)
+        g = mtimes(w_t, delta)
+    return z0, g + gx
+
+
+def _goal_peak(spec: ValueSpec, layers: list, z: ca.MX, grad: ca.MX | None, x: ca.MX, mtimes=ca.mtimes):  # type: ignore[no-untyped-def, type-arg]
+    """``z`` and its gradient (if given) with the Bregman divergence from the offset in place of the raw network."""
+    z0, g0 = _at_offset(spec, layers, mtimes)
+    m = x.shape[1]
+    z = z - ca.repmat(z0 - layers[-1][1], 1, m) - mtimes(g0.T, x)
+    return z, (None if grad is None else grad - ca.repmat(g0, 1, m))
+
+
 def casadi_value_expr(spec: ValueSpec, s: ca.SX | ca.MX, theta: ca.SX | ca.MX) -> ca.SX | ca.MX:
     """The value of input columns ``s (n_in, M)`` as a row ``(1, M)``, with weights ``theta (n_params,)``.
 
     Several columns are evaluated as one matrix product per layer, which is how the DMPC stage terms stay fast.
     """
-    x = s / ca.DM(spec.scale)
     m = s.shape[1]
+    x = (s - ca.repmat(ca.DM(spec.offset), 1, m)) / ca.repmat(ca.DM(spec.scale), 1, m)
     layers = _unpack(spec, theta)
     h = x
     for i, (w_t, b, p_t) in enumerate(layers):
@@ -297,6 +366,8 @@ def casadi_value_expr(spec: ValueSpec, s: ca.SX | ca.MX, theta: ca.SX | ca.MX) -
             h = ca.tanh(a) if spec.activation == "tanh" else _softplus(a)
         else:
             h = a
+    if spec.goal_peak:
+        h, _ = _goal_peak(spec, layers, h, None, x)
     if spec.envelope > 0:
         h = h - spec.sign * 0.5 * spec.envelope * ca.sum1(x * x)
     return _output(spec, h)
@@ -381,7 +452,7 @@ def casadi_value_oracle(
 
     layers = _unpack(spec, theta)
     hvp = direction is not None
-    x = s * ca.repmat(inv_scale, 1, m)
+    x = (s - ca.repmat(ca.DM(spec.offset), 1, m)) * ca.repmat(inv_scale, 1, m)
     x_dot = direction * ca.repmat(inv_scale, 1, m) if hvp else None
     h, h_dot = x, x_dot
     d1s, curv_dots = [], []
@@ -396,8 +467,6 @@ def casadi_value_oracle(
     w_out_t, b_out, p_out_t = layers[-1]
     y, y_dot = _affine(mtimes, w_out_t, b_out, p_out_t, h, h_dot, x, x_dot, m)
     kappa = spec.envelope
-    if kappa > 0:
-        y = y - spec.sign * 0.5 * kappa * ca.sum1(x * x)
     # Backward from the output: the gradient of y w.r.t. the scaled input, and its tangent.
     g = w_out_t  # dy/dh, (width, 1), the same for every column
     gx = ca.repmat(p_out_t, 1, m) if p_out_t is not None else ca.MX.zeros(spec.n_in, m)
@@ -416,7 +485,10 @@ def casadi_value_oracle(
         g, g_dot = back[:, :m], (back[:, m:] if hvp else None)
     grad_y = g + gx  # the first layer's W^T delta is w.r.t. the scaled input itself
     grad_y_dot = g_dot + gx_dot if hvp else None
+    if spec.goal_peak:  # an affine change: the Hessian terms are unchanged
+        y, grad_y = _goal_peak(spec, layers, y, grad_y, x, mtimes)
     if kappa > 0:
+        y = y - spec.sign * 0.5 * kappa * ca.sum1(x * x)
         grad_y = grad_y - spec.sign * kappa * x
         grad_y_dot = grad_y_dot - spec.sign * kappa * x_dot if hvp else None
     v, dv, d2v = _out_derivs(spec, y)
@@ -475,7 +547,7 @@ def casadi_value_hessian(
 
     layers = _unpack(spec, theta)
     inv_scale = ca.DM(1.0 / spec.scale)
-    x = s * ca.repmat(inv_scale, 1, m)
+    x = (s - ca.repmat(ca.DM(spec.offset), 1, m)) * ca.repmat(inv_scale, 1, m)
     # Forward: activations, and the Jacobians J_i (width_i, n M) of the pre-activations, point-major blocks.
     h, pre, d1s, jacs = x, [], [], []
     for i, (w_t, b, p_t) in enumerate(layers[:-1]):
@@ -490,8 +562,6 @@ def casadi_value_hessian(
         jacs.append(jac)
     y, _ = _affine(mtimes, *layers[-1], h, None, x, None, m)
     kappa = spec.envelope
-    if kappa > 0:
-        y = y - spec.sign * 0.5 * kappa * ca.sum1(x * x)
     # Backward: delta_i = dz/dh_i, the gradient, and the Hessian terms.
     w_out_t, _, p_out_t = layers[-1]
     delta = ca.repmat(w_out_t, 1, m)
@@ -510,7 +580,10 @@ def casadi_value_hessian(
             grad_y = grad_y + mtimes(p_t, delta_pre)
         delta = mtimes(w_t, delta_pre)
     grad_y = grad_y + delta  # the first layer's W_0^T delta_0 is w.r.t. the scaled input
+    if spec.goal_peak:  # an affine change: the Hessian terms are unchanged
+        y, grad_y = _goal_peak(spec, layers, y, grad_y, x, mtimes)
     if kappa > 0:
+        y = y - spec.sign * 0.5 * kappa * ca.sum1(x * x)
         grad_y = grad_y - spec.sign * kappa * x
         hess_y = hess_y - spec.sign * kappa * ca.repmat(ca.DM.eye(n), 1, m)
     v, dv, d2v = _out_derivs(spec, y)

@@ -1,4 +1,4 @@
-"""Learning benchmark: does DVMPC learn to track? (issue 4's targets 1-4, over several seeds).
+"""Learning benchmark: does DVMPC learn to track? (targets 1-4, over several seeds).
 
 Trains DVMPC on ``path="random"`` for each seed, then evaluates the learned value in the requested actor modes on the
 evaluation set of ``benchmarks/evaluation.py`` (three paths, fixed and seeded spread starts), next to Naive and
@@ -11,7 +11,7 @@ Examples (the presets set reward, tau, steps and modes; ``--algo``/``--policy``/
     python benchmarks/learning.py target1                      # dense, tau 0.6, TDMPC, 3,000 steps, 5 seeds
     python benchmarks/learning.py target2                      # 10,000 steps of TDMPC roll-outs; eval TDMPC and DMPC
     python benchmarks/learning.py target3                      # the same, evaluated at tau 0.2 / 0.6 / 0.8
-    python benchmarks/learning.py target4                      # sparse reward, DMPC roll-outs, 20,000 steps
+    python benchmarks/learning.py target4                      # sparse reward, DMPC roll-outs, 20,000 steps (dense defaults)
     python benchmarks/learning.py target1 --policy sqp_iterations=5 --algo gradient_steps=3 --tag t1_sqp5_g3
     python benchmarks/learning.py target2 --eval reward_weight=1.0 --tag t2_rw1
     python benchmarks/learning.py target4 --env init_lateral=0.2 --tag t4_narrow   # training starts only
@@ -48,16 +48,6 @@ RESULTS = Path(__file__).resolve().parent / "results" / "learning.json"
 DMPC_R = {"name": "dmpc+reward", "mode": "dmpc", "reward_weight": 1.0}
 DMPC_LIE = {"name": "dmpc (lie)", "mode": "dmpc", "value_stage": "lie"}
 """The paper's Lie-derivative stage term on the same value (the default DMPC uses the exact difference)."""
-SPARSE_ALGO: dict[str, Any] = {"gamma": 0.95, "beta": 1e-4, "value_prior_weight": 0.03, "value_prior_margin": 0.25}
-"""Target 4's DVMPC arguments (zoo_configs/dvmpc.yml's sparse entry): gamma 0.95 (at 0.98 the value of staying
-outside the box, -0.5 / (1 - gamma), flattened the value into a plateau without a peak at the box in 3 of 5 seeds:
-20-35% of the steps inside it against 75-92% at 0.95), a Jacobian penalty scaled to the sparse value's size
-(beta / value_output_scale^2 about 0.1 / 2,500 of the dense default) and the off-data prior (without it 5 of 6
-evaluation episodes left the track; seed 0, 10k steps)."""
-SPARSE_POLICY: dict[str, Any] = {"value_output_scale": 50.0, "sqp_iterations": 5, "mu": 1.0, "input_weight": 0.1}
-"""Target 4's policy: the sparse returns reach -25 (outside the box for ever) to -125 (leaving the track), so the
-value's output scale is 50; 5 damped SQP iterations and a small input regulariser keep the plans of a bumpy value
-steady (1 iteration left the track on 4 of 6 episodes at 20k steps)."""
 DMPC = {"name": "dmpc", "mode": "dmpc", "reward_weight": 0.0}
 TDMPC = {"name": "tdmpc", "mode": "tdmpc"}
 PRESETS: dict[str, dict[str, Any]] = {

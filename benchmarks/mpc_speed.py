@@ -73,15 +73,17 @@ def values_of(mode: str) -> tuple[str, ...]:
 
 DESIGNS: dict[str, dict[str, Any]] = {
     "mlp": {"spec": {}, "settings": {"value_stage": "lie"}},
-    "icnn": {"spec": {"architecture": "icnn", "activation": "softplus", "envelope": 0.1}, "settings": {}},
+    "icnn": {"spec": {"architecture": "icnn", "activation": "softplus", "envelope": 1.0, "goal_peak": True}, "settings": {}},
 }
 """The value designs timed: ``mlp``, the paper's (a 2x64 tanh MLP, rank-one Gauss-Newton curvature, Lie-derivative
 DMPC stages; the design before the concave value), and ``icnn``, the package default (an input-convex 2x64 softplus
-network with the envelope, its exact curvature, exact-difference DMPC stages)."""
+network with the envelope and its maximum at the goal, its exact curvature, exact-difference DMPC stages)."""
 
 
 def value_spec(model: UGVPredictionModel, design: str = "mlp") -> ValueSpec:
-    return ValueSpec(model.n_value, (64, 64), input_scale=model.value_input_scale, **DESIGNS[design]["spec"])
+    offset = model.value_input_goal if DESIGNS[design]["spec"].get("goal_peak") else None
+    spec = DESIGNS[design]["spec"]
+    return ValueSpec(model.n_value, (64, 64), input_scale=model.value_input_scale, input_offset=offset, **spec)
 
 
 def fitted_value(

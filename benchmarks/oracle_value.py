@@ -42,20 +42,26 @@ from sb3_dvmpc import DVMPC, MpcPolicy
 
 RESULTS = Path(__file__).resolve().parent / "results" / "oracle_value.json"
 
-PAPER: dict[str, Any] = {"value_architecture": "mlp", "value_envelope": 0.0, "value_stage": "lie"}
-"""The paper's design (the package's before the concave value): an MLP, its rank-one Gauss-Newton curvature and the
-Lie-derivative DMPC stage term."""
+PAPER: dict[str, Any] = {
+    "value_architecture": "mlp",
+    "value_envelope": 0.0,
+    "value_stage": "lie",
+    "value_input_offset": [0.0] * 5,
+}
+"""The paper's design (the package's before the concave value): an MLP on the uncentred input, its rank-one
+Gauss-Newton curvature and the Lie-derivative DMPC stage term."""
 DESIGNS: dict[str, dict[str, Any]] = {
     "paper (mlp)": PAPER,
     "mlp, difference": {**PAPER, "value_stage": "difference"},
+    "icnn, free peak": {"value_goal_peak": False},
     "icnn, no envelope": {"value_envelope": 0.0},
     "icnn, rank-1 GN": {"value_curvature": "gauss_newton"},
     "icnn, lie": {"value_stage": "lie"},
     "default": {},
 }
 """Value designs as ``policy_kwargs`` over the package defaults (``--design name=JSON`` adds one): the paper's, the
-defaults (the input-convex value with its envelope, the value's exact curvature, difference stages), and the defaults
-with one part taken back."""
+defaults (the input-convex value with its envelope and its maximum at the goal, the value's exact curvature,
+difference stages), and the defaults with one part taken back."""
 CONTROLLERS: dict[str, dict[str, Any]] = {"tdmpc": {"mode": "tdmpc"}, "dmpc": {"mode": "dmpc"}}
 """The value's actors (``--controllers`` picks them, ``--controller name=JSON`` adds one): MPC settings that differ
 from the design's defaults."""

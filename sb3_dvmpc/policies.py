@@ -64,10 +64,11 @@ class MpcPolicy(BasePolicy):
         input and the MPC cannot find a second, spurious maximum off the data) or ``"mlp"`` (the paper's network;
         with ``value_envelope=0`` and ``value_stage="lie"`` it reproduces the paper's DMPC). See
         :mod:`sb3_dvmpc.mpc.value`.
-    :param value_envelope: Curvature ``kappa >= 0`` of the fixed quadratic envelope ``kappa / 2 * |s / scale|^2``
-        inside the value's output, so that ``V`` falls at least quadratically far from the data and has a bounded
-        maximiser; 0 switches it off. The default 0.1 is weak: untrained, the value makes a 5-step MPC no better than
-        Naive MPC with the same horizon (README, "Does it learn?")
+    :param value_envelope: Curvature ``kappa >= 0`` of the fixed quadratic envelope ``kappa / 2 * |(s - offset) /
+        scale|^2`` inside the value's output, so that ``V`` falls at least quadratically far from the data and has a
+        bounded maximiser; 0 switches it off. It is also the untrained value's shape: a quadratic in the scaled value
+        input around the goal, already a usable cost for a short-horizon MPC (README, "Does it learn?", the untrained
+        control)
     :param optimizer_class: The critic's optimizer (the weight decay is an explicit loss term, see ``DVMPC``)
     :param optimizer_kwargs: Extra keyword arguments of the optimizer, excluding the learning rate
     :param mpc_kwargs: Fields of :class:`~sb3_dvmpc.mpc.settings.MpcSettings` (``horizon``, ``qp_solver``,
@@ -91,7 +92,7 @@ class MpcPolicy(BasePolicy):
         value_input_offset: tuple[float, ...] | list[float] | None = None,
         value_goal_peak: bool | None = None,
         value_architecture: str = "icnn",
-        value_envelope: float = 0.1,
+        value_envelope: float = 1.0,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         **mpc_kwargs: Any,

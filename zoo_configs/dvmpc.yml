@@ -32,7 +32,7 @@ UGV/PathTracking-v0:
         mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian (Section 3.2)
         net_arch=[64, 64],     # hidden layers of the value network
         value_architecture="icnn",  # input-convex: V concave in its input, no spurious maximum off the data ("mlp": the paper's)
-        value_envelope=0.1,    # weak fixed quadratic envelope: V falls off the data, so its maximiser is bounded
+        value_envelope=1.0,    # fixed quadratic envelope: V falls off the data; with the goal peak, V's maximum is the goal
         value_curvature="auto",     # the value's exact (concave) Hessian in the QP, through a generalised Gauss-Newton
         value_stage="difference",   # DMPC's stage term: the exact value gain of a step ("lie": the paper's Lie derivative)
     )
@@ -40,33 +40,34 @@ UGV/PathTracking-v0:
     mirror_obs: "ugv_envs.symmetry:mirror_obs"        # observation mirror (y_e, psi_e, omega, preview dy, ... negated)
     mirror_action: "ugv_envs.symmetry:mirror_action"  # action mirror (the turn command negated)
 
-# Sparse reward (-0.5 outside the 0.1 m box, else 0), DMPC roll-outs: the paper's sparse setting (Section 4.5).
+# Sparse reward (-0.5 outside the 0.1 m box, else 0), DMPC roll-outs: the paper's sparse setting (Section 4.5). Every
+# setting is the dense one: only the reward, the actor mode and the budget differ (benchmarks/learning.py target4).
 UGV/PathTrackingSparse-v0:
   n_timesteps: 20000           # env steps; sparse training takes longer (the paper: < 45 min on the robot)
   policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target
-  gamma: 0.95                  # discount of the n-step targets and of the MPC's stages (0.98: 20-35% in the box, 0.95: 75-92%)
+  gamma: 0.98                  # discount of the n-step targets and of the MPC's stages
   n_steps: 10                  # n of the n-step target R^(n) (paper eq. 4)
   batch_size: 128              # minibatch M before mirror augmentation
   train_freq: 1                # Z: train the critic every Z env steps
-  gradient_steps: 1            # critic updates per training (what benchmarks/learning.py target4 measured)
+  gradient_steps: 1            # critic updates per training
   tau: 0.005                   # Polyak coefficient of the target critic
   learning_rate: 1.0e-3        # Adam step size of the critic
-  beta: 1.0e-4                 # Jacobian penalty, scaled to the sparse value's size (returns -25 to -125, output scale 50)
-  value_prior_weight: 0.03     # off-data prior (not in the paper): V pulled to the worst target off the replay data
-  value_prior_margin: 0.25     # ... on points up to a quarter of the data's range beyond it; without it DMPC left the track
+  beta: 0.1                    # weight of the Jacobian penalty
   weight_decay: 1.0e-5         # lambda of the L2 term in the critic's loss
   learning_starts: 100         # env steps (driven by the MPC) before the first critic update
   buffer_size: 20000           # replay capacity in transitions: the whole run fits
   policy_kwargs: |
     dict(
-        mode="dmpc",           # actor: value as stage (Lie derivative) and terminal cost (DMPC); no reward needed
-        horizon=20,            # MPC horizon N in steps of dt = 0.1 s
+        mode="dmpc",           # actor: the value as stage (exact value gain) and terminal cost (DMPC); no reward needed
+        horizon=5,             # MPC horizon N in steps of dt = 0.1 s
         qp_solver="hpipm",     # CasADi conic plugin for the SQP's QPs
-        sqp_iterations=5,      # SQP iterations per control step: one (RTI) left the track with this bumpy value
-        mu=1.0,                # strong Levenberg-Marquardt damping, with the 5 iterations (benchmarks/learning.py target4)
-        input_weight=0.1,      # small regulariser on the accelerations: anchors the plan where the value is flat
-        net_arch=[64, 64],     # hidden layers of the value MLP
-        value_output_scale=50.0,  # the value's output scale: the sparse returns reach -25 to -125
+        sqp_iterations=1,      # SQP iterations per control step (the real-time iteration)
+        mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian
+        net_arch=[64, 64],     # hidden layers of the value network
+        value_architecture="icnn",  # input-convex: V concave, its maximum at the goal (the box's centre, on the reference)
+        value_envelope=1.0,    # fixed quadratic envelope: V falls off the data
+        value_curvature="auto",     # the value's exact (concave) Hessian in the QP
+        value_stage="difference",   # DMPC's stage term: the exact value gain of a step
     )
   replay_buffer_kwargs:        # the paper's symmetry augmentation
     mirror_obs: "ugv_envs.symmetry:mirror_obs"        # observation mirror

@@ -91,25 +91,35 @@ def plot_lateral(results: dict[str, list[dict]], out: Path) -> None:
 
 
 def plot_value(model: DVMPC, out: Path) -> None:
-    """V over (x_e, y_e) at psi_e = 0, v = v_ref, omega = 0 (the value input is [x_e, y_e, psi_e, v, omega])."""
+    """V over (x_e, y_e) at psi_e = 0, v = v_ref, omega = 0 (the paper's Figure 3), and over (x_e, v) at y_e = psi_e =
+    omega = 0, where the along-path ridge lies (the value input is [x_e, y_e, psi_e, v, omega])."""
     xs = np.linspace(-1.0, 1.0, 81)
     X, Y = np.meshgrid(xs, xs)
     s = np.stack([X, Y, np.zeros_like(X), np.full_like(X, 0.5), np.zeros_like(X)], axis=-1)
+    vs = np.linspace(-0.5, 1.0, 61)
+    XV, VV = np.meshgrid(xs, vs)
+    s_v = np.stack([XV, np.zeros_like(XV), np.zeros_like(XV), VV, np.zeros_like(XV)], axis=-1)
     with th.no_grad():
         V = model.policy.value_net(th.as_tensor(s, dtype=th.float32)).numpy()
-    fig = plt.figure(figsize=(11, 4.6))
-    ax = fig.add_subplot(1, 2, 1, projection="3d")
+        V_v = model.policy.value_net(th.as_tensor(s_v, dtype=th.float32)).numpy()
+    fig = plt.figure(figsize=(16, 4.6))
+    ax = fig.add_subplot(1, 3, 1, projection="3d")
     ax.plot_surface(X, Y, V, cmap="viridis", linewidth=0)
     ax.set_xlabel("x_e [m]")
     ax.set_ylabel("y_e [m]")
     ax.set_zlabel("V")
-    ax2 = fig.add_subplot(1, 2, 2)
-    cs = ax2.contourf(X, Y, V, levels=20, cmap="viridis")
-    fig.colorbar(cs, ax=ax2)
-    ax2.set_xlabel("x_e [m]")
-    ax2.set_ylabel("y_e [m]")
-    ax2.set_aspect("equal")
-    fig.suptitle("Learned value V(x_e, y_e, psi_e = 0, v = 0.5 m/s, omega = 0)")
+    ax.set_title("psi_e = 0, v = 0.5 m/s, omega = 0")
+    for k, (A, B, C, ylabel) in enumerate(((X, Y, V, "y_e [m]"), (XV, VV, V_v, "v [m/s]"))):
+        axk = fig.add_subplot(1, 3, k + 2)
+        cs = axk.contourf(A, B, C, levels=20, cmap="viridis")
+        fig.colorbar(cs, ax=axk)
+        i_max = np.unravel_index(np.argmax(C), C.shape)
+        axk.plot(A[i_max], B[i_max], "r+", ms=12, mew=2, label="maximum")
+        axk.set_xlabel("x_e [m]")
+        axk.set_ylabel(ylabel)
+        axk.legend(fontsize=8, loc="lower right")
+    fig.axes[-2].set_title("y_e = psi_e = omega = 0")
+    fig.suptitle("Learned value V(x_e, y_e, psi_e, v, omega)")
     fig.tight_layout()
     fig.savefig(out / "value_surface.png", dpi=110)
     plt.close(fig)

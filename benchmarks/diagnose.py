@@ -28,7 +28,7 @@ import gymnasium as gym
 import matplotlib
 import numpy as np
 from demo import control_point, plot_value
-from evaluation import BOX, ENV_IDS
+from evaluation import BOX, ENV_IDS, EVAL_PATHS
 
 from sb3_dvmpc import DVMPC
 
@@ -103,6 +103,12 @@ def plot_curve(results: Path, tag: str, out: Path) -> None:
         pts = run["curve"]
         if pts:
             ax.plot([p["steps"] for p in pts], [np.mean(p["returns"]) for p in pts], marker="o", label=f"seed {run['seed']}")
+    n_fixed = len(EVAL_PATHS)  # the first episodes of the evaluation set are the fixed starts
+    tau = entry["config"]["eval_taus"][0]
+    for mode, style in (("naive", "r--"), ("expert", "g--")):
+        baseline = entry["baselines"].get(f"{mode}@{tau}")
+        if baseline:
+            ax.axhline(np.mean([e["return"] for e in baseline[:n_fixed]]), color=style[0], ls="--", lw=1, label=mode)
     ax.set_xlabel("env steps")
     ax.set_ylabel("mean evaluation return (fixed starts)")
     ax.set_title(f"{tag}: learning curves")

@@ -203,6 +203,17 @@ def print_table(cfg: dict[str, Any], summary: dict[str, Any]) -> None:
     print("cells: score vs default Naive/Expert +- seed spread (score vs Naive at the same N) terminations")
 
 
+def with_extras(named: dict[str, dict[str, Any]], extras: list[str], chosen: list[str]) -> dict[str, dict[str, Any]]:
+    """``named`` plus the ``name=JSON`` items of ``extras``; each extra's name is appended to ``chosen``."""
+    out = dict(named)
+    for item in extras:
+        name, _, raw = item.partition("=")
+        out[name] = json.loads(raw)
+        if name not in chosen:
+            chosen.append(name)
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--designs", nargs="*", default=list(DESIGNS), help=f"named designs ({', '.join(DESIGNS)})")
@@ -222,18 +233,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
 
-    design_kwargs = dict(DESIGNS)
-    for item in args.design:
-        name, _, raw = item.partition("=")
-        design_kwargs[name] = json.loads(raw)
-        if name not in args.designs:
-            args.designs.append(name)
-    controller_settings = dict(CONTROLLERS)
-    for item in args.controller:
-        name, _, raw = item.partition("=")
-        controller_settings[name] = json.loads(raw)
-        if name not in args.controllers:
-            args.controllers.append(name)
+    design_kwargs = with_extras(DESIGNS, args.design, args.designs)
+    controller_settings = with_extras(CONTROLLERS, args.controller, args.controllers)
     cfg: dict[str, Any] = {
         "controllers": args.controllers,
         "controller_settings": {c: controller_settings[c] for c in args.controllers},

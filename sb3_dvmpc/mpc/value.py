@@ -52,9 +52,9 @@ import torch
 from torch import nn
 
 # CasADi's bundled OpenBLAS (the "classic" kernel of the value's products) reads its thread count when it is first
-# loaded, at the value network's first product, after numpy's own OpenBLAS is loaded (so numpy is unaffected). Its
-# threads do not pay on the MPC's small products (64 x 64 by 64 x 105 for the DMPC Hessians at N = 20): on a 2-core
-# machine with the other core busy they stalled that product from about 0.5 ms to 5 ms. A user's setting is kept.
+# loaded, at the value network's first product, after numpy's own OpenBLAS is loaded (so numpy is unaffected). Threads
+# do not pay on products this small (64 x 64 by 64 x a few hundred), and they stall the control step whenever the
+# other cores are busy, as they are while training. A user's own setting is kept.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 ARCHITECTURES: tuple[str, ...] = ("mlp", "icnn")
@@ -329,16 +329,9 @@ def _at_offset(spec: ValueSpec, layers: list, mtimes=ca.mtimes) -> tuple:  # typ
     for w_t, b, _ in layers[:-1]:
         h, d1 = _act_derivs(spec, mtimes(w_t.T, h) + b)  # the passthrough's P x vanishes at x = 0
         d1s.append(d1)
-    w_out_t, b_out, p_out_t = layers[-1]
-    z0 = mtimes(w_out_t.T, h) + b_out
-    g, gx = w_out_t, (p_out_t if p_out_t is not None else ca.DM.zeros(spec.n_in, 1))
-    for i in range(len(layers) - 2, -1, -1):
-        delta = g * d1s[i]
-        w_t, _, p_t = layers[i]
-        if p_t is not None:
-            gx = gx + mtimes(p_t, delta)
-        g = mtimes(w_t, delta)
-    return z0, g + gx
+    z0 = mtimes(layers[-1][0].T, h) + layers[-1][1]
+    g0, _ = _backward(spec, layers, d1s, None, 1, mtimes)
+    return z0, g0
 
 
 def _goal_peak(spec: ValueSpec, layers: list, z: ca.MX, grad: ca.MX | None, x: ca.MX, mtimes=ca.mtimes):  # type: ignore[no-untyped-def, type-arg]
@@ -467,24 +460,7 @@ def casadi_value_oracle(
     w_out_t, b_out, p_out_t = layers[-1]
     y, y_dot = _affine(mtimes, w_out_t, b_out, p_out_t, h, h_dot, x, x_dot, m)
     kappa = spec.envelope
-    # Backward from the output: the gradient of y w.r.t. the scaled input, and its tangent.
-    g = w_out_t  # dy/dh, (width, 1), the same for every column
-    gx = ca.repmat(p_out_t, 1, m) if p_out_t is not None else ca.MX.zeros(spec.n_in, m)
-    g = ca.repmat(g, 1, m)
-    g_dot = ca.MX.zeros(g.shape) if hvp else None
-    gx_dot = ca.MX.zeros(spec.n_in, m) if hvp else None
-    for i in range(len(layers) - 2, -1, -1):
-        delta = g * d1s[i]
-        delta_dot = g_dot * d1s[i] + g * curv_dots[i] if hvp else None
-        w_t, _, p_t = layers[i]
-        stacked = ca.horzcat(delta, delta_dot) if hvp else delta
-        back = mtimes(w_t, stacked)
-        if p_t is not None:
-            side = mtimes(p_t, stacked)
-            gx, gx_dot = gx + side[:, :m], (gx_dot + side[:, m:] if hvp else None)
-        g, g_dot = back[:, :m], (back[:, m:] if hvp else None)
-    grad_y = g + gx  # the first layer's W^T delta is w.r.t. the scaled input itself
-    grad_y_dot = g_dot + gx_dot if hvp else None
+    grad_y, grad_y_dot = _backward(spec, layers, d1s, curv_dots if hvp else None, m, mtimes)
     if spec.goal_peak:  # an affine change: the Hessian terms are unchanged
         y, grad_y = _goal_peak(spec, layers, y, grad_y, x, mtimes)
     if kappa > 0:
@@ -500,6 +476,29 @@ def casadi_value_oracle(
         inv_scale, 1, m
     )
     return v, grad, hq
+
+
+def _backward(spec: ValueSpec, layers: list, d1s: list, curv_dots: list | None, m: int, mtimes):  # type: ignore[no-untyped-def, type-arg]
+    # The gradient of the output y w.r.t. the scaled input (n, M), and with curv_dots (act''(a_i) a_i_dot per layer)
+    # its tangent along the forward pass's direction.
+    hvp = curv_dots is not None
+    w_out_t, _, p_out_t = layers[-1]
+    g = ca.repmat(w_out_t, 1, m)  # dy/dh of the last hidden layer
+    gx = ca.repmat(p_out_t, 1, m) if p_out_t is not None else ca.DM.zeros(spec.n_in, m)
+    g_dot = ca.DM.zeros(g.shape) if hvp else None
+    gx_dot = ca.DM.zeros(spec.n_in, m) if hvp else None
+    for i in range(len(layers) - 2, -1, -1):
+        delta = g * d1s[i]
+        delta_dot = g_dot * d1s[i] + g * curv_dots[i] if hvp else None
+        w_t, _, p_t = layers[i]
+        stacked = ca.horzcat(delta, delta_dot) if hvp else delta
+        back = mtimes(w_t, stacked)
+        if p_t is not None:
+            side = mtimes(p_t, stacked)
+            gx, gx_dot = gx + side[:, :m], (gx_dot + side[:, m:] if hvp else None)
+        g, g_dot = back[:, :m], (back[:, m:] if hvp else None)
+    # The first layer's W^T delta is w.r.t. the scaled input itself.
+    return g + gx, (g_dot + gx_dot if hvp else None)
 
 
 def _affine(mtimes, w_t, b, p_t, h, h_dot, x, x_dot, m):  # type: ignore[no-untyped-def]
@@ -548,19 +547,7 @@ def casadi_value_hessian(
     layers = _unpack(spec, theta)
     inv_scale = ca.DM(1.0 / spec.scale)
     x = (s - ca.repmat(ca.DM(spec.offset), 1, m)) * ca.repmat(inv_scale, 1, m)
-    # Forward: activations, and the Jacobians J_i (width_i, n M) of the pre-activations, point-major blocks.
-    h, pre, d1s, jacs = x, [], [], []
-    for i, (w_t, b, p_t) in enumerate(layers[:-1]):
-        a, _ = _affine(mtimes, w_t, b, p_t, h, None, x, None, m)
-        # J_i = W_i diag(act'(a_(i-1))) J_(i-1) + P_i, and J_0 = W_0 at every point.
-        jac = ca.repmat(w_t.T, 1, m) if i == 0 else mtimes(w_t.T, _repeat_columns(d1s[-1], n) * jacs[-1])
-        if p_t is not None:
-            jac = jac + ca.repmat(p_t.T, 1, m)
-        h, d1 = _act_derivs(spec, a)
-        pre.append(a)
-        d1s.append(d1)
-        jacs.append(jac)
-    y, _ = _affine(mtimes, *layers[-1], h, None, x, None, m)
+    y, pre, d1s, jacs = _forward_jacobians(spec, layers, x, mtimes)
     kappa = spec.envelope
     # Backward: delta_i = dz/dh_i, the gradient, and the Hessian terms.
     w_out_t, _, p_out_t = layers[-1]
@@ -586,14 +573,39 @@ def casadi_value_hessian(
         y = y - spec.sign * 0.5 * kappa * ca.sum1(x * x)
         grad_y = grad_y - spec.sign * kappa * x
         hess_y = hess_y - spec.sign * kappa * ca.repmat(ca.DM.eye(n), 1, m)
-    v, dv, d2v = _out_derivs(spec, y)
+    return _output_hessian(spec, y, grad_y, hess_y)
+
+
+def _output_hessian(spec: ValueSpec, y: ca.MX, grad_y: ca.MX, hess_y: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
+    # V, dV/ds and d2V/ds2 from y (1, M), its gradient (n, M) and Hessian blocks (n, n M) in the scaled input:
     # d2V/dx2 = V''(y) grad_y grad_y^T + V'(y) d2y/dx2, then to s: D (.) D with D = diag(1 / scale).
+    n, m = grad_y.shape
+    inv_scale = ca.DM(1.0 / spec.scale)
+    v, dv, d2v = _out_derivs(spec, y)
     outer = _repeat_columns(grad_y, n) * ca.repmat(ca.reshape(grad_y, 1, n * m), n, 1)  # block j: g_j g_j^T
     hess_x = ca.repmat(_repeat_columns(d2v, n), n, 1) * outer + ca.repmat(_repeat_columns(dv, n), n, 1) * hess_y
     scale_rows = ca.repmat(inv_scale, 1, n * m)
     scale_cols = ca.repmat(ca.reshape(ca.repmat(inv_scale, 1, m), 1, n * m), n, 1)
     grad = ca.repmat(dv, n, 1) * grad_y * ca.repmat(inv_scale, 1, m)
     return v, grad, hess_x * scale_rows * scale_cols
+
+
+def _forward_jacobians(spec: ValueSpec, layers: list, x: ca.MX, mtimes) -> tuple:  # type: ignore[no-untyped-def, type-arg]
+    # The output y (1, M), and per hidden layer its pre-activation a_i, act'(a_i) and the Jacobian J_i = da_i/dx
+    # (width_i, n M, point-major blocks): J_i = W_i diag(act'(a_(i-1))) J_(i-1) + P_i, and J_0 = W_0 at every point.
+    n, m = x.shape
+    h, pre, d1s, jacs = x, [], [], []
+    for i, (w_t, b, p_t) in enumerate(layers[:-1]):
+        a, _ = _affine(mtimes, w_t, b, p_t, h, None, x, None, m)
+        jac = ca.repmat(w_t.T, 1, m) if i == 0 else mtimes(w_t.T, _repeat_columns(d1s[-1], n) * jacs[-1])
+        if p_t is not None:
+            jac = jac + ca.repmat(p_t.T, 1, m)
+        h, d1 = _act_derivs(spec, a)
+        pre.append(a)
+        d1s.append(d1)
+        jacs.append(jac)
+    y, _ = _affine(mtimes, *layers[-1], h, None, x, None, m)
+    return y, pre, d1s, jacs
 
 
 def _act_curvature(spec: ValueSpec, a: ca.MX, d1: ca.MX) -> ca.MX:

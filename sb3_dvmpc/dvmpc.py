@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import pathlib
+import warnings
 from collections import deque
 from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
@@ -22,6 +23,9 @@ from sb3_dvmpc.buffers import SymmetricNStepReplayBuffer
 from sb3_dvmpc.policies import MpcPolicy
 
 SelfDVMPC = TypeVar("SelfDVMPC", bound="DVMPC")
+
+DEFAULT_TIMESTEPS: int = 3_000
+"""The budget of ``learn()`` without an argument: the paper's real robot learned from about 3,000 samples."""
 
 _DIVERGENCE_HINT = (
     "Likely causes: a too large learning_rate, a too small beta (Jacobian penalty) or weight_decay, or a gamma too "
@@ -193,8 +197,29 @@ class DVMPC(OffPolicyAlgorithm):
 
     # ------------------------------------------------------------------ set-up
     def _setup_model(self) -> None:
-        self._setup_lr_schedule()
-        self.set_random_seed(self.seed)
+        # What DVMPC adds to SB3's set-up: the prediction model and the MPC's discount and mode in the policy's
+        # arguments, and the symmetric n-step replay buffer; then SB3's own builds the buffer, the policy and the rest.
+        self._complete_policy_kwargs()
+        if self.replay_buffer_class is None:
+            self.replay_buffer_class = SymmetricNStepReplayBuffer
+            model = self.policy_kwargs["prediction_model"]
+            defaults: dict[str, Any] = {"n_steps": self.n_steps, "gamma": self.gamma}
+            if self.mirror and hasattr(model, "mirror_obs"):
+                defaults["mirror_obs"] = model.mirror_obs
+                defaults["mirror_action"] = getattr(model, "mirror_action", None)
+            self.replay_buffer_kwargs = {**defaults, **self.replay_buffer_kwargs}
+        elif issubclass(self.replay_buffer_class, NStepReplayBuffer):
+            self.replay_buffer_kwargs = {"n_steps": self.n_steps, "gamma": self.gamma, **self.replay_buffer_kwargs}
+        with warnings.catch_warnings():
+            # SB3 warns that n_steps is ignored with a given buffer class: DVMPC has passed it to the buffer itself.
+            warnings.filterwarnings("ignore", message=r"`n_steps=.*` is ignored because a custom `replay_buffer_class`")
+            super()._setup_model()
+        self._ep_sq_error: np.ndarray = np.zeros(self.n_envs)
+        self._ep_steps: np.ndarray = np.zeros(self.n_envs, dtype=int)
+        self._tracking_rmse_buffer: deque[float] = deque(maxlen=self._stats_window_size)
+
+    def _complete_policy_kwargs(self) -> None:
+        """Fill in the policy's prediction model (from the env), and the MPC's discount and mode unless given."""
         if self.policy_kwargs.get("prediction_model") is None:
             if self.env is None:
                 raise ValueError(
@@ -212,33 +237,6 @@ class DVMPC(OffPolicyAlgorithm):
         model = self.policy_kwargs["prediction_model"]
         # TDMPC needs the reward in its cost; a sparse (non-differentiable) reward leaves DMPC, the paper's choice.
         self.policy_kwargs.setdefault("mode", "tdmpc" if model.reward_is_differentiable else "dmpc")
-
-        if self.replay_buffer_class is None:
-            self.replay_buffer_class = SymmetricNStepReplayBuffer
-            defaults: dict[str, Any] = {"n_steps": self.n_steps, "gamma": self.gamma}
-            if self.mirror and hasattr(model, "mirror_obs"):
-                defaults["mirror_obs"] = model.mirror_obs
-                defaults["mirror_action"] = getattr(model, "mirror_action", None)
-            self.replay_buffer_kwargs = {**defaults, **self.replay_buffer_kwargs}
-        elif issubclass(self.replay_buffer_class, NStepReplayBuffer):
-            self.replay_buffer_kwargs = {"n_steps": self.n_steps, "gamma": self.gamma, **self.replay_buffer_kwargs}
-
-        if self.replay_buffer is None:
-            self.replay_buffer = self.replay_buffer_class(
-                self.buffer_size,
-                self.observation_space,
-                self.action_space,
-                device=self.device,
-                n_envs=self.n_envs,
-                optimize_memory_usage=self.optimize_memory_usage,
-                **self.replay_buffer_kwargs,
-            )
-        self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs)
-        self.policy = self.policy.to(self.device)
-        self._convert_train_freq()
-        self._ep_sq_error: np.ndarray = np.zeros(self.n_envs)
-        self._ep_steps: np.ndarray = np.zeros(self.n_envs, dtype=int)
-        self._tracking_rmse_buffer: deque[float] = deque(maxlen=self._stats_window_size)
 
     # ------------------------------------------------------------------ acting
     def _sample_action(
@@ -403,13 +401,22 @@ class DVMPC(OffPolicyAlgorithm):
     # ------------------------------------------------------------------ SB3 plumbing
     def learn(
         self: SelfDVMPC,
-        total_timesteps: int,
+        total_timesteps: int = DEFAULT_TIMESTEPS,
         callback: MaybeCallback = None,
         log_interval: int = 4,
         tb_log_name: str = "DVMPC",
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfDVMPC:
+        """Collect ``total_timesteps`` env steps with the MPC and train the critic as it goes (SB3's ``learn``).
+
+        :param total_timesteps: env steps to collect; by default :data:`DEFAULT_TIMESTEPS` (the paper's 3,000 samples)
+        :param callback: SB3 callback(s) called at every step
+        :param log_interval: log every this many episodes
+        :param tb_log_name: name of the TensorBoard run
+        :param reset_num_timesteps: start the step count (and the logs) anew
+        :param progress_bar: show SB3's progress bar (tqdm and rich)
+        """
         threads = th.get_num_threads()
         if self.torch_threads is not None:
             th.set_num_threads(self.torch_threads)

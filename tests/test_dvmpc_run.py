@@ -190,3 +190,12 @@ def test_policy_kwargs_of_the_caller_are_not_changed() -> None:
     kwargs = {"horizon": 10}
     DVMPC("MpcPolicy", gym.make("ugv_envs:UGV/PathTracking-v0"), policy_kwargs=kwargs, gamma=0.9)
     assert kwargs == {"horizon": 10}
+
+
+def test_learn_without_an_argument_trains_the_default_budget():
+    """``DVMPC("MpcPolicy", env).learn()``, the one-line usage: the paper's 3,000 samples."""
+    from sb3_dvmpc.dvmpc import DEFAULT_TIMESTEPS
+
+    model = DVMPC("MpcPolicy", make_env(), learning_starts=DEFAULT_TIMESTEPS - 5, seed=0).learn()
+    assert model.num_timesteps == DEFAULT_TIMESTEPS == 3_000
+    assert model._n_updates == 5

@@ -8,7 +8,9 @@ and writes to ``--out``:
 * ``predictions.png``: the driven path of the control point against the MPC's predicted paths (every ``--every``
   steps, in the map frame), and the predicted against the realised lateral error along each plan;
 * ``learning_curve.png`` (with ``--results`` and ``--tag``): the evaluation return against env steps for every seed
-  of a ``learning.py`` run made with ``--curve-every``.
+  of a ``learning.py`` run made with ``--curve-every``;
+* ``compare.png`` (with ``--compare``): several models side by side, e.g. one seed's models at its curve points
+  (``learning.py --curve-every K --save-dir D`` saves them): the errors of one episode and the value across the path.
 
 Example::
 
@@ -27,6 +29,7 @@ from typing import Any
 import gymnasium as gym
 import matplotlib
 import numpy as np
+import torch as th
 from demo import control_point, plot_value
 from evaluation import BOX, ENV_IDS, EVAL_PATHS
 
@@ -118,6 +121,39 @@ def plot_curve(results: Path, tag: str, out: Path) -> None:
     plt.close(fig)
 
 
+def plot_compare(paths: list[Path], reward: str, path: str, tau: float, mode: str | None, out: Path) -> None:
+    """Several saved models (e.g. one run at several budgets) side by side: the lateral and along-track errors of one
+    episode, and the value across the path, ``V(0, y_e, 0, v_ref, 0)``."""
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.2))
+    ys = np.linspace(-0.6, 0.6, 61)
+    for model_path in paths:
+        model = DVMPC.load(model_path)
+        policy = model.policy.clone(mode) if mode else model.policy
+        env = gym.make(ENV_IDS[reward], path=path, start="fixed", turn_time_constant=tau)
+        obs, info = env.reset()
+        y_e, x_e, total, done, k = [info["y_e"]], [info["x_e"]], 0.0, False, 0
+        while not done:
+            action, _ = policy.predict(obs, episode_start=np.array([k == 0]))
+            obs, r, terminated, truncated, info = env.step(action)
+            y_e.append(info["y_e"])
+            x_e.append(info["x_e"])
+            total, done, k = total + float(r), terminated or truncated, k + 1
+        label = f"{model_path.stem} (R = {total:.1f})"
+        axes[0].plot(y_e, label=label)
+        axes[1].plot(x_e, label=label)
+        with th.no_grad():
+            s = th.tensor([[0.0, y, 0.0, 0.5, 0.0] for y in ys], dtype=th.float32)
+            axes[2].plot(ys, model.policy.value_net(s).numpy(), label=model_path.stem)
+    axes[0].set(title=f"{mode or 'saved mode'} on {path}: y_e [m]", xlabel="step")
+    axes[1].set(title="x_e [m]", xlabel="step")
+    axes[2].set(title="V(0, y_e, 0, 0.5 m/s, 0)", xlabel="y_e [m]")
+    for ax in axes:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "compare.png", dpi=100)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("model", type=Path, help="a saved DVMPC .zip")
@@ -129,8 +165,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--results", type=Path, default=None, help="learning.json with the run's curves")
     parser.add_argument("--tag", default=None, help="the run in --results")
     parser.add_argument("--out", type=Path, default=Path("diag_out"))
+    parser.add_argument("--compare", type=Path, nargs="*", default=[], help="more saved models for compare.png")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.compare:
+        plot_compare([args.model, *args.compare], args.reward, args.path, args.tau, args.mode, args.out)
 
     env = gym.make(ENV_IDS[args.reward], path=args.path, turn_time_constant=args.tau)
     model = DVMPC.load(args.model, env=env)

@@ -90,11 +90,11 @@ def parse_knobs(items: list[str] | None) -> dict[str, Any]:
 
 class CurveCallback(BaseCallback):
     """Scores the current value every ``every`` env steps with one controller on the fixed starts (its time is not
-    counted as training time)."""
+    counted as training time), and saves the model there when the run has a ``save_dir``."""
 
-    def __init__(self, every: int, cfg: dict[str, Any], controller: dict[str, Any]) -> None:
+    def __init__(self, every: int, cfg: dict[str, Any], controller: dict[str, Any], seed: int = 0) -> None:
         super().__init__()
-        self.every, self.cfg, self.controller = every, cfg, controller
+        self.every, self.cfg, self.controller, self.seed = every, cfg, controller, seed
         self.points: list[dict[str, Any]] = []
         self.eval_time = 0.0
         self._next = every
@@ -111,6 +111,8 @@ class CurveCallback(BaseCallback):
                 res = evaluate(policy, eval_episodes(0), self.cfg["reward"], self.cfg["tau"])
             np.random.set_state(np_state)
             self.points.append({"steps": self.num_timesteps, "returns": [r["return"] for r in res]})
+            if self.cfg.get("save_dir"):  # the model at every curve point too, for benchmarks/diagnose.py --compare
+                self.model.save(Path(self.cfg["save_dir"]) / f"{self.cfg['tag']}_seed{self.seed}_{self.num_timesteps}.zip")
             self.eval_time += time.perf_counter() - t0
         return True
 
@@ -138,7 +140,7 @@ def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
         n_act = env.action_space.shape[0]
         algo["action_noise"] = NormalActionNoise(np.zeros(n_act), noise_std * np.ones(n_act))
     model = DVMPC("MpcPolicy", env, seed=seed, policy_kwargs=policy_kwargs, **algo)
-    curve = CurveCallback(cfg["curve_every"], cfg, cfg["controllers"][0])
+    curve = CurveCallback(cfg["curve_every"], cfg, cfg["controllers"][0], seed)
     episodes = eval_episodes(cfg["n_spread"])
     untrained = {}
     if cfg["untrained"]:

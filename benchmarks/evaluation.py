@@ -19,13 +19,14 @@ import numpy as np
 
 from sb3_dvmpc import DVMPC, MpcPolicy
 from sb3_dvmpc.mpc import MpcSettings
+from ugv_envs.rewards import SPARSE_BOX, inside_box
 
 ENV_IDS: dict[str, str] = {"dense": "ugv_envs:UGV/PathTracking-v0", "sparse": "ugv_envs:UGV/PathTrackingSparse-v0"}
 EVAL_PATHS: tuple[str, ...] = ("straight", "curves", "tight_turn")
 SPREAD_SEED_BASE = 10_000
 """Evaluation spread starts use reset seeds from here on (training seeds are small integers)."""
-BOX = 0.1
-"""Half-width of the sparse reward's box, in m."""
+BOX = SPARSE_BOX
+"""Half-width of the sparse reward's box, in m (``ugv_envs.rewards.SPARSE_BOX``; ``diagnose.py`` imports it from here)."""
 
 
 @dataclass(frozen=True)
@@ -75,7 +76,7 @@ def run_episode(
         total += float(r)
         steps += 1
         done = terminated or truncated
-        inside += int(abs(info["x_e"]) <= BOX and abs(info["y_e"]) <= BOX)
+        inside += int(inside_box(info["x_e"], info["y_e"]))
         sq_lat += info["y_e"] ** 2
         sq_err += info["tracking_error"] ** 2
         if record:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import pickle
+import sys
 import warnings
 
 import gymnasium as gym
@@ -267,6 +268,17 @@ def test_render_rgb_array() -> None:
     env.close()
     env.close()
     assert UGVPathTrackingEnv().render() is None
+
+
+def test_render_without_matplotlib_says_what_to_install(monkeypatch: pytest.MonkeyPatch) -> None:
+    from gymnasium.error import DependencyNotInstalled
+
+    for name in ("matplotlib", "matplotlib.backends.backend_agg", "matplotlib.figure"):
+        monkeypatch.setitem(sys.modules, name, None)  # None in sys.modules makes the import fail
+    env = UGVPathTrackingEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    with pytest.raises(DependencyNotInstalled, match=r"sb3-dvmpc\[plots\]"):
+        env.render()
 
 
 def test_fresh_objects_every_call() -> None:

@@ -59,8 +59,36 @@ def test_unicycle_step_numpy_matches_casadi(substeps: int) -> None:
 def test_rk4_step_is_exact_for_constant_accelerations_on_a_straight() -> None:
     # psi = 0, omega = 0: x(t) = x0 + v0 t + a t^2 / 2 is a polynomial that RK4 integrates exactly.
     x0 = np.array([1.0, 2.0, 0.0, 0.3, 0.0])
-    x1 = model.rk4_step(model.unicycle_ode, x0, np.array([0.5, 0.0]), 0.1)
+    x1 = model.rk4_step(lambda x, u, t: model.unicycle_ode(x, u), x0, np.array([0.5, 0.0]), 0.1)
     np.testing.assert_allclose(x1, [1.0 + 0.03 + 0.0025, 2.0, 0.0, 0.35, 0.0], atol=1e-14)
+
+
+def test_rk4_step_passes_the_time_within_the_step() -> None:
+    # x_dot = u + 4 t^3 integrates to u h + h^4: exactly, if the stages see t = 0, h/2, h/2, h (on a right-hand side
+    # of t alone RK4 is Simpson's rule, exact for cubics). The same formula on CasADi symbols gives the same numbers.
+    def f(x, u, t):
+        return u + 4 * t**3 + 0 * x
+
+    x0, u, h = np.array([0.3]), np.array([0.7]), 0.2
+    x1 = model.rk4_step(f, x0, u, h)
+    np.testing.assert_allclose(x1, x0 + u * h + h**4, atol=1e-15)
+    np.testing.assert_allclose(_casadi_eval(lambda xs, us: model.rk4_step(f, xs, us, h), x0, u), x1, atol=1e-15)
+
+
+def test_lagged_plant_step_matches_rk4_in_numpy() -> None:
+    # plant_step (one CasADi call a period) against the same RK4 sub-steps on plant_ode in numpy, with the turning
+    # target ramping within each sub-step.
+    tau, substeps = 0.6, 10
+    z, ramp = np.array([0.3, -0.2, 0.4, 0.5, 0.2]), 0.1
+    v_cmd, omega_cmd = 0.55, 0.35
+    rates = model.command_rates(z[3], ramp, v_cmd, omega_cmd, PARAMS)
+    h = PARAMS.dt / substeps
+    expected = z.copy()
+    for i in range(substeps):
+        w0 = ramp + rates[1] * h * i
+        expected = model.rk4_step(lambda s, u, t, w0=w0: model.plant_ode(s, u, w0 + u[1] * t, tau), expected, rates, h)
+    z1, _ = model.plant_step(z, ramp, v_cmd, omega_cmd, PARAMS, tau, substeps)
+    np.testing.assert_allclose(z1, expected, atol=1e-13)
 
 
 def test_control_point_numpy_matches_casadi_and_geometry() -> None:

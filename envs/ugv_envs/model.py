@@ -117,20 +117,30 @@ def unicycle_ode(x: Any, u: Any) -> Any:
     return np.stack([v * np.cos(psi), v * np.sin(psi), omega, u[..., 0], u[..., 1]], axis=-1)
 
 
-def rk4_step(f: Callable[[Any, Any], Any], x: Any, u: Any, h: float) -> Any:
-    """One classical Runge-Kutta 4 step of ``x_dot = f(x, u)`` with ``u`` held constant over ``h``."""
-    k1 = f(x, u)
-    k2 = f(x + h / 2 * k1, u)
-    k3 = f(x + h / 2 * k2, u)
-    k4 = f(x + h * k3, u)
+def rk4_step(f: Callable[[Any, Any, float], Any], x: Any, u: Any, h: float) -> Any:
+    """One classical Runge-Kutta 4 step of ``x_dot = f(x, u, t)`` with ``u`` held constant over ``h``.
+
+    ``t`` is the time since the start of the step (``0, h/2, h/2, h`` at the four stages), so that a right-hand side
+    may vary within the step, as the plant's ramped turning command does; a time-invariant ``f`` ignores it.
+    """
+    k1 = f(x, u, 0.0)
+    k2 = f(x + h / 2 * k1, u, h / 2)
+    k3 = f(x + h / 2 * k2, u, h / 2)
+    k4 = f(x + h * k3, u, h)
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _unicycle_rhs(x: Any, u: Any, t: float) -> Any:
+    # The nominal model in the form rk4_step integrates; it does not depend on time.
+    del t
+    return unicycle_ode(x, u)
 
 
 def unicycle_step(x: Any, u: Any, params: UnicycleParams, substeps: int = 1) -> Any:
     """Discrete nominal model: integrate :func:`unicycle_ode` over one control period ``params.dt`` with RK4."""
     h = params.dt / substeps
     for _ in range(substeps):
-        x = rk4_step(unicycle_ode, x, u, h)
+        x = rk4_step(_unicycle_rhs, x, u, h)
     return x
 
 
@@ -201,27 +211,24 @@ def plant_step(
 @functools.lru_cache(maxsize=32)
 def _plant_period_function(dt: float, substeps: int, lagged: bool) -> ca.Function:
     # One control period of the plant, unrolled symbolically from plant_ode / unicycle_ode and evaluated as one
-    # CasADi call: 30x faster than stepping RK4 in numpy, and still written once. Cached per module, so that envs
-    # hold no CasADi object and stay picklable.
+    # CasADi call, which is much faster than stepping RK4 in numpy per sub-step. Cached per module, so that envs hold
+    # no CasADi object and stay picklable.
     z0 = ca.SX.sym("z", NX)
     a, alpha, w_start, tau = ca.SX.sym("a"), ca.SX.sym("alpha"), ca.SX.sym("omega_ramp"), ca.SX.sym("tau")
+    rates = ca.vertcat(a, alpha)
     h = dt / substeps
     z = z0
     for i in range(substeps):
         if not lagged:
-            z = rk4_step(unicycle_ode, z, ca.vertcat(a, alpha), h)
+            z = rk4_step(_unicycle_rhs, z, rates, h)
             continue
         w0 = w_start + alpha * h * i
 
         # The turning target ramps linearly within the sub-step: w(t) = w0 + alpha * t.
-        def f(s: ca.SX, t: float, w0: ca.SX = w0) -> ca.SX:
-            return plant_ode(s, ca.vertcat(a, alpha), w0 + alpha * t, tau)
+        def f(s: ca.SX, u: ca.SX, t: float, w0: ca.SX = w0) -> ca.SX:
+            return plant_ode(s, u, w0 + alpha * t, tau)
 
-        k1 = f(z, 0.0)
-        k2 = f(z + h / 2 * k1, h / 2)
-        k3 = f(z + h / 2 * k2, h / 2)
-        k4 = f(z + h * k3, h)
-        z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        z = rk4_step(f, z, rates, h)
     return ca.Function("plant_period", [z0, ca.vertcat(a, alpha, w_start, tau)], [z])
 
 
@@ -231,6 +238,13 @@ def casadi_dynamics(params: UnicycleParams | None = None) -> ca.Function:
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
     return ca.Function("f", [x, u], [unicycle_ode(x, u)], ["x", "u"], ["x_dot"])
+
+
+def casadi_discrete_dynamics(params: UnicycleParams) -> ca.Function:
+    """The nominal model over one control period, ``Function('F', [x, u], [x_next])`` (:func:`unicycle_step`)."""
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    return ca.Function("F", [x, u], [unicycle_step(x, u, params)], ["x", "u"], ["x_next"])
 
 
 def action_to_command(action: Any, params: UnicycleParams) -> Any:

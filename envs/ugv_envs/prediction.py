@@ -7,8 +7,9 @@ Frames and states
 The MPC plans in the **current reference frame**: origin at the reference pose at time t, x axis along
 ``psi_ref(t)``. Its state is ``x = [x, y, psi, v, omega]`` of the axle centre, where ``v, omega`` are the **last
 velocity command** ``obs[5:7]`` (the robot's input, which the MPC's accelerations integrate), not the lagged
-measurement: a prototype that started from the measured velocities failed even as Expert MPC. The input is
-``u = [a, alpha]``. The stage reference ``ref[k] = (x_r, y_r, psi_r)`` is the preview pose k (``ref[0] = 0``).
+measurement: the nominal model has no lag, so in it the velocity is the command, and the next command
+``v + a dt`` must continue the last one rather than the lagging measurement. The input is ``u = [a, alpha]``. The
+stage reference ``ref[k] = (x_r, y_r, psi_r)`` is the preview pose k (``ref[0] = 0``).
 
 Value input
 -----------
@@ -26,22 +27,19 @@ import numpy as np
 
 from ugv_envs import symmetry
 from ugv_envs.frenet import CMD_SLICE, PREVIEW_START
-from ugv_envs.model import NU, NX, UnicycleParams, casadi_dynamics, command_to_action
+from ugv_envs.model import NU, NX, UnicycleParams, casadi_discrete_dynamics, casadi_dynamics, command_to_action
 from ugv_envs.paths import V_REF
+from ugv_envs.rewards import REWARD_FUNCTIONS, REWARD_TYPES
 
 VALUE_INDEX: tuple[int, ...] = (0, 1, 2, 5, 6)
 """Observation entries that form the value input."""
 
-REWARDS: tuple[str, ...] = ("dense", "sparse")
-
-# Expert MPC weights, on the tracking error [x_e, y_e, psi_e, v - v_ref, omega - omega_ref] and the inputs [a, alpha].
-# Tuned at tau = 0 only, over every evaluation path, with the grid search of benchmarks/classic_tracking.py --tune
-# (q_pos in {1, 5, 20}, q_psi in {0.1, 0.5, 2}, q_vel in {0.01, 0.1, 1}, r in {0.001, 0.01, 0.1}; Q_N = Q). The grid is
-# flat near its optimum: the RMS-best weights (20, 0.1, 0.01, r = 0.001: 0.0336 m mean RMS) make Expert MPC nearly the
-# Naive one. From that plateau we take the weights with a real heading weight, q_pos 5, q_psi 0.5, q_vel 0.1, r 0.01
-# (0.0387 m at tau = 0, 15% above the optimum): the weights the notes' prototype used, and
-# the strongest Expert under mismatch of the grid's candidates we ran (classic_tracking.json). The learned controllers
-# are scored against this Expert, so picking the stronger one makes every score conservative.
+# Expert MPC weights, on the tracking error [x_e, y_e, psi_e, v - v_ref, omega - omega_ref] and the inputs [a, alpha]
+# (Q_N = Q), tuned at tau = 0 on every evaluation path (benchmarks/classic_tracking.py --tune). Near its optimum the
+# tracking error hardly changes with the weights, and the optimum itself, with almost no heading weight, makes Expert
+# MPC nearly the Naive one; these weights lie on that plateau with a real heading weight, which tracks better under the
+# turning lag. The learned controllers are scored against this Expert, so a stronger Expert makes every score
+# conservative.
 EXPERT_Q: tuple[float, ...] = (5.0, 5.0, 0.5, 0.1, 0.1)
 EXPERT_R: tuple[float, ...] = (0.01, 0.01)
 EXPERT_QN: tuple[float, ...] = (5.0, 5.0, 0.5, 0.1, 0.1)
@@ -66,8 +64,8 @@ class UGVPredictionModel:
     reference speed, not turning (the mirror image of itself)."""
 
     def __init__(self, params: UnicycleParams | None = None, preview_steps: int = 20, reward: str = "dense") -> None:
-        if reward not in REWARDS:
-            raise ValueError(f"reward={reward!r} is not allowed; allowed: {REWARDS}.")
+        if reward not in REWARD_TYPES:
+            raise ValueError(f"reward={reward!r} is not allowed; allowed: {REWARD_TYPES}.")
         if isinstance(preview_steps, bool) or not isinstance(preview_steps, (int, np.integer)) or preview_steps < 1:
             raise ValueError(f"preview_steps={preview_steps!r} must be an int >= 1.")
         self.params = params if params is not None else UnicycleParams()
@@ -110,6 +108,10 @@ class UGVPredictionModel:
     def dynamics(self) -> ca.Function:
         """The nominal unicycle ``Function([x (5), u (2)], [x_dot (5)])``."""
         return casadi_dynamics(self.params)
+
+    def discrete_dynamics(self) -> ca.Function:
+        """One control period of the nominal unicycle, ``Function([x (5), u (2)], [x_next (5)])``, by RK4."""
+        return casadi_discrete_dynamics(self.params)
 
     def _check_obs(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=float)
@@ -163,9 +165,7 @@ class UGVPredictionModel:
         """The env's reward of a state (paper appendix B): dense ``-(x_e^2 + y_e^2)``, sparse ``-0.5`` outside the box."""
         del u
         x_e, y_e, _ = self._frenet(x, ref)
-        if self.reward_type == "dense":
-            return -(x_e**2 + y_e**2)
-        return ca.if_else(ca.logic_or(ca.fabs(x_e) > 0.1, ca.fabs(y_e) > 0.1), -0.5, 0.0)
+        return REWARD_FUNCTIONS[self.reward_type](x_e, y_e)
 
     def tracking_error(self, x: ca.SX, ref: ca.SX, ref_rate: ca.SX) -> ca.SX:
         """``[x_e, y_e, psi_e, v - v_ref, omega - omega_ref]``; the reference's speed and turn rate from its rate."""

@@ -1,6 +1,7 @@
 """``rgb_array`` frames of the path-tracking env: the path, the robot, its control point and the preview.
 
-matplotlib is imported lazily (on the first frame) and draws on an off-screen Agg canvas; no window is opened.
+matplotlib is imported lazily (on the first frame) and draws on an off-screen Agg canvas; no window is opened. It is
+an optional dependency (``pip install "sb3-dvmpc[plots]"``), needed only for frames.
 """
 
 from __future__ import annotations
@@ -20,8 +21,15 @@ class Renderer:
     """Draws frames on one cached off-screen figure (not picklable: the env drops it when pickled)."""
 
     def __init__(self, size_px: int = FRAME_SIZE_PX) -> None:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
+        try:
+            from matplotlib.backends.backend_agg import FigureCanvasAgg
+            from matplotlib.figure import Figure
+        except ImportError as e:
+            from gymnasium.error import DependencyNotInstalled
+
+            raise DependencyNotInstalled(
+                'render_mode="rgb_array" draws with matplotlib, which is not installed: pip install "sb3-dvmpc[plots]"'
+            ) from e
 
         dpi = 100
         self.figure = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
@@ -76,7 +84,8 @@ class Renderer:
         return np.array(rgba[..., :3], dtype=np.uint8)
 
     def _create_artists(self) -> None:
-        # Artists are made once and only their data change per frame: clearing and re-plotting the axes cost 4x more.
+        # Artists are made once and only their data change per frame, which is much cheaper than clearing and
+        # re-plotting the axes for every frame.
         from matplotlib.patches import Polygon
 
         ax = self.ax

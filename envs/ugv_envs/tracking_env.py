@@ -12,30 +12,55 @@ from gymnasium import spaces
 from ugv_envs.frenet import PREVIEW_START, frenet_error, obs_dim, pose_from_error, preview
 from ugv_envs.model import UnicycleParams, action_to_command, control_point, plant_step
 from ugv_envs.paths import KAPPA_BOUND, NAMED_DURATION, PATH_NAMES, V_REF, ReferencePath, make_path
+from ugv_envs.rewards import REWARD_FUNCTIONS, REWARD_TYPES, SPARSE_BOX, worst_on_track_reward
 
-REWARD_TYPES: tuple[str, ...] = ("dense", "sparse")
-"""Allowed values of the ``reward`` argument."""
 START_MODES: tuple[str, ...] = ("spread", "fixed")
 """Allowed values of the ``start`` argument (or ``None``: spread on ``random``, fixed on the named paths)."""
-SPARSE_BOX: float = 0.1
-"""Half-width in m of the box around the reference inside which the sparse reward is 0."""
-SPARSE_PENALTY: float = -0.5
-"""Sparse reward outside the box."""
 STRAIGHT_START_OFFSET: float = 0.5
 """Lateral start offset in m (to the left) on the ``straight`` path, as in the paper."""
 PLANT_SUBSTEPS: int = 10
 """RK4 sub-steps of the plant per control period."""
+RENDER_MODES: tuple[str, ...] = ("rgb_array",)
+"""Allowed values of the ``render_mode`` argument (or ``None``)."""
 
 
-def dense_reward(x_e: Any, y_e: Any) -> Any:
-    """Paper Appendix B: ``-(x_e^2 + y_e^2)``."""
-    return -(np.square(x_e) + np.square(y_e))
+def _check_choices(path: Any, reward: str, start: str | None, render_mode: str | None) -> None:
+    # Arguments taken from a fixed set: a wrong value is named together with the allowed ones.
+    if reward not in REWARD_TYPES:
+        raise ValueError(f"unknown reward {reward!r}; allowed: {', '.join(REWARD_TYPES)}")
+    if start is not None and start not in START_MODES:
+        raise ValueError(f"unknown start {start!r}; allowed: None, {', '.join(START_MODES)}")
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise ValueError(f"unknown render_mode {render_mode!r}; allowed: None, {', '.join(RENDER_MODES)}")
+    if isinstance(path, str) and path not in PATH_NAMES:
+        raise ValueError(f"unknown path {path!r}; allowed: {', '.join(PATH_NAMES)} (or a ReferencePath)")
+    if not isinstance(path, (str, ReferencePath)):
+        raise ValueError(f"path={path!r} must be one of {', '.join(PATH_NAMES)} or a ReferencePath")
 
 
-def sparse_reward(x_e: Any, y_e: Any) -> Any:
-    """Paper Appendix B: ``-0.5`` if ``|x_e| > 0.1`` or ``|y_e| > 0.1``, else ``0``."""
-    outside = (np.abs(x_e) > SPARSE_BOX) | (np.abs(y_e) > SPARSE_BOX)
-    return np.where(outside, SPARSE_PENALTY, 0.0)
+def _checked_params(preview_steps: Any, dt: Any) -> UnicycleParams:
+    if isinstance(preview_steps, bool) or not isinstance(preview_steps, (int, np.integer)) or preview_steps < 1:
+        raise ValueError(f"preview_steps={preview_steps!r} must be an integer >= 1")
+    if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt={dt!r} must be a finite number > 0 (seconds)")
+    return UnicycleParams(dt=float(dt))
+
+
+def _checked_tau(turn_time_constant: float, dt: float) -> float:
+    tau = float(turn_time_constant)
+    h = dt / PLANT_SUBSTEPS
+    # RK4 on the lag is stable and overshoot-free for h / tau <= 1; below that, use tau = 0 (ideal response).
+    if not (np.isfinite(tau) and (tau == 0.0 or tau >= h)):
+        raise ValueError(f"turn_time_constant={turn_time_constant!r} must be 0 (ideal) or >= dt / {PLANT_SUBSTEPS} = {h:g} s")
+    return tau
+
+
+def _checked_max_track_error(max_track_error: float) -> float:
+    # Above the box's corner distance, so that every state the sparse reward pays 0 for is on the track.
+    value = float(max_track_error)
+    if not (np.isfinite(value) and value > SPARSE_BOX * np.sqrt(2.0)):
+        raise ValueError(f"max_track_error={max_track_error!r} must be finite and > {SPARSE_BOX * np.sqrt(2.0):.4f} m")
+    return value
 
 
 def _as_range(name: str, value: float | Sequence[float]) -> tuple[float, float]:
@@ -177,7 +202,7 @@ class UGVPathTrackingEnv(gym.Env):
     `prediction_model()` returns the MPC's view of this robot (`ugv_envs.prediction.UGVPredictionModel`).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
 
     def __init__(
         self,
@@ -196,56 +221,45 @@ class UGVPathTrackingEnv(gym.Env):
         init_omega: float | Sequence[float] = 0.5,
         render_mode: str | None = None,
     ) -> None:
-        if reward not in REWARD_TYPES:
-            raise ValueError(f"unknown reward {reward!r}; allowed: {', '.join(REWARD_TYPES)}")
-        if start is not None and start not in START_MODES:
-            raise ValueError(f"unknown start {start!r}; allowed: None, {', '.join(START_MODES)}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; allowed: None, {', '.join(self.metadata['render_modes'])}")
-        if isinstance(path, str) and path not in PATH_NAMES:
-            raise ValueError(f"unknown path {path!r}; allowed: {', '.join(PATH_NAMES)} (or a ReferencePath)")
-        if not isinstance(path, (str, ReferencePath)):
-            raise ValueError(f"path={path!r} must be one of {', '.join(PATH_NAMES)} or a ReferencePath")
-        if isinstance(preview_steps, bool) or not isinstance(preview_steps, (int, np.integer)) or preview_steps < 1:
-            raise ValueError(f"preview_steps={preview_steps!r} must be an integer >= 1")
-        if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt={dt!r} must be a finite number > 0 (seconds)")
-        self.params = UnicycleParams(dt=float(dt))
-        tau = float(turn_time_constant)
-        h = self.params.dt / PLANT_SUBSTEPS
-        # RK4 on the lag is stable and overshoot-free for h / tau <= 1; below that, use tau = 0 (ideal response).
-        if not (np.isfinite(tau) and (tau == 0.0 or tau >= h)):
-            raise ValueError(
-                f"turn_time_constant={turn_time_constant!r} must be 0 (ideal) or >= dt / {PLANT_SUBSTEPS} = {h:g} s"
-            )
-        self.tau = tau
-        self.turn_time_constant = tau
+        _check_choices(path, reward, start, render_mode)
+        self.params = _checked_params(preview_steps, dt)
+        self.tau = _checked_tau(turn_time_constant, self.params.dt)
+        self.turn_time_constant = self.tau
         self.reward_type = reward
         self.preview_steps = int(preview_steps)
         self.render_mode = render_mode
-        self.max_track_error = float(max_track_error)
-        if not (np.isfinite(self.max_track_error) and self.max_track_error > SPARSE_BOX * np.sqrt(2.0)):
-            raise ValueError(f"max_track_error={max_track_error!r} must be finite and > {SPARSE_BOX * np.sqrt(2.0):.4f} m")
+        self.max_track_error = _checked_max_track_error(max_track_error)
+        self.init_ranges = self._spread_ranges(
+            init_along=init_along, init_lateral=init_lateral, init_heading=init_heading, init_v=init_v, init_omega=init_omega
+        )
+        self._set_up_path(path, episode_duration)
+        self._set_up_start(path, start)
+        self.observation_space = self._observation_space()
+        self.action_space = spaces.Box(low=-1.0, high=1.0, shape=(2,), dtype=np.float32)
+        self._worst_on_track_reward = worst_on_track_reward(reward, self.max_track_error)
 
-        # Ranges of the spread start.
-        self.init_ranges = {
-            name: _as_range(name, value)
-            for name, value in (
-                ("init_along", init_along),
-                ("init_lateral", init_lateral),
-                ("init_heading", init_heading),
-                ("init_v", init_v),
-                ("init_omega", init_omega),
-            )
-        }
+        # Plant state: axle pose and measured velocities, the low-level turning ramp, the last command.
+        self._z = np.zeros(5)
+        self._omega_ramp = 0.0
+        self._cmd = np.zeros(2)
+        self._k = 0
+        self._trail: list[np.ndarray] = []
+        self._renderer: Any = None
+
+    # ------------------------------------------------------------------ construction
+    def _spread_ranges(self, **ranges: float | Sequence[float]) -> dict[str, tuple[float, float]]:
+        # (low, high) of every spread-start variable; headings and velocities must lie inside their limits.
+        init_ranges = {name: _as_range(name, value) for name, value in ranges.items()}
         p = self.params
         limits = {"init_heading": (-np.pi, np.pi), "init_v": (p.v_min, p.v_max), "init_omega": (-p.omega_max, p.omega_max)}
         for name, (lo_lim, hi_lim) in limits.items():
-            lo, hi = self.init_ranges[name]
+            lo, hi = init_ranges[name]
             if lo < lo_lim or hi > hi_lim:
                 raise ValueError(f"{name}=({lo}, {hi}) must lie inside [{lo_lim:g}, {hi_lim:g}]")
+        return init_ranges
 
-        # The path: the preview must never need more than the stored tail (a margin of 1 s beyond the preview).
+    def _set_up_path(self, path: str | ReferencePath, episode_duration: float | None) -> None:
+        # The preview must never need more than the stored tail (a margin of 1 s beyond the preview).
         self._tail = self.preview_steps * self.params.dt + 1.0
         self.path_name = path.name if isinstance(path, ReferencePath) else path
         self._fixed_path: ReferencePath | None = None
@@ -271,6 +285,8 @@ class UGVPathTrackingEnv(gym.Env):
         self.reference: ReferencePath | None = self._fixed_path
         """The current reference path (for ``random``: None until the first reset)."""
 
+    def _set_up_start(self, path: str | ReferencePath, start: str | None) -> None:
+        # Every start must be on the track, or the episode would end at its first step.
         self.start_mode = start if start is not None else ("spread" if path == "random" else "fixed")
         self._fixed_start = np.zeros(5)
         if self.path_name == "straight" and not isinstance(path, ReferencePath):
@@ -281,11 +297,13 @@ class UGVPathTrackingEnv(gym.Env):
             reach = float(np.hypot(*self._fixed_start[:2]))
         if reach >= self.max_track_error:
             raise ValueError(
-                f"max_track_error={max_track_error!r} must exceed the largest start error {reach:.3f} m "
+                f"max_track_error={self.max_track_error!r} must exceed the largest start error {reach:.3f} m "
                 f"of start={self.start_mode!r}"
             )
 
-        # Spaces. The bounds are provable (see the class docstring); 1% margins absorb round-off.
+    def _observation_space(self) -> spaces.Box:
+        # The bounds are provable (see the class docstring); 1% margins absorb round-off.
+        p = self.params
         v_ref = self._fixed_path.v_ref if self._fixed_path is not None else V_REF
         e_max = 1.01 * (self.max_track_error + (max(abs(p.v_min), p.v_max) + p.l * p.omega_max + v_ref) * p.dt)
         reach_preview = 1.01 * v_ref * self.preview_steps * p.dt + 1e-6
@@ -294,18 +312,8 @@ class UGVPathTrackingEnv(gym.Env):
         high_prev = np.tile([reach_preview, reach_preview, KAPPA_BOUND * reach_preview], self.preview_steps)
         low = np.concatenate([low_err, -high_prev]).astype(np.float32)
         high = np.concatenate([high_err, high_prev]).astype(np.float32)
-        self.observation_space = spaces.Box(low=low, high=high, dtype=np.float32)
-        self.action_space = spaces.Box(low=-1.0, high=1.0, shape=(2,), dtype=np.float32)
-        self._worst_on_track_reward = -(self.max_track_error**2) if reward == "dense" else SPARSE_PENALTY
-
-        # Plant state: axle pose and measured velocities, the low-level turning ramp, the last command.
-        self._z = np.zeros(5)
-        self._omega_ramp = 0.0
-        self._cmd = np.zeros(2)
-        self._k = 0
-        self._trail: list[np.ndarray] = []
-        self._renderer: Any = None
-        assert obs_dim(self.preview_steps) == self.observation_space.shape[0]
+        assert obs_dim(self.preview_steps) == low.shape[0]
+        return spaces.Box(low=low, high=high, dtype=np.float32)
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
@@ -357,10 +365,7 @@ class UGVPathTrackingEnv(gym.Env):
         self._trail.append(z[:2].copy())
         obs, err, ref = self._observe()
         x_e, y_e = float(err[0]), float(err[1])
-        if self.reward_type == "dense":
-            reward = float(dense_reward(x_e, y_e))
-        else:
-            reward = float(sparse_reward(x_e, y_e))
+        reward = float(REWARD_FUNCTIONS[self.reward_type](x_e, y_e))
         terminated = bool(np.hypot(x_e, y_e) > self.max_track_error)
         truncated = self._k >= self.n_steps
         penalty = 0.0

@@ -2,11 +2,11 @@
 
 Every row is a closed loop on the "curves" path at tau = 0 (an ideal turn response): 3 rounds of 100 control steps,
 interleaved over all rows so that they share the machine's load (episodes are restarted if they end early: with a
-random value the value modes may leave the track); qpOASES rows and those of the other offered plugins (OSQP,
-PIQP, DAQP, ProxQP, at N = 20) run one round. The value comes in two designs (column "design", see ``DESIGNS``):
-``mlp``, the paper's 2x64 tanh MLP with its rank-one curvature and Lie-derivative DMPC stages (every row but one block),
-and ``icnn``, the package default (the input-convex value with its exact curvature and difference stages, in a block of
-rows at N = 5, 10, 20, 40 beside the ``mlp`` rows of the same horizons); each in two versions (column "value"):
+random value the value modes may leave the track); qpOASES rows run one round. The value comes in two designs
+(column "design", see ``DESIGNS``): ``mlp``, the paper's 2x64 tanh MLP with its rank-one curvature and
+Lie-derivative DMPC stages (every row but one block), and ``icnn``, the package default (the input-convex value with
+its exact curvature and difference stages, in a block of rows at N = 5, 10, 20, 40 beside the ``mlp`` rows of the
+same horizons); each in two versions (column "value"):
 
 * ``random``: fixed-seed random weights (the worst case for the QP: its gradient drives the tail of the plan into
   the velocity and acceleration bounds, so the interior point needs 5-7 iterations);
@@ -20,15 +20,15 @@ solver, mode, value, horizon N, SQP iterations per warm step, median and p95 ste
 the p95 of the warm-started (RTI) steps alone and the share of cold starts (episode starts and inconsistent plans,
 which run ``cold_start_iterations`` SQP iterations), mean SQP iterations, failures, tracking RMS (m).
 
-"hpipm (fast)" rows use ``HPIPM_FAST_OPTIONS`` (looser interior-point tolerances); "hpipm (u-reg 0.01)" rows add
-``MpcSettings.input_weight = 0.01`` (a small curvature on every input; not a default); "hpipm (damp 0.03)" rows set
-``MpcSettings.input_damping = 0.03`` (Levenberg-Marquardt damping on the inputs: the objective is unchanged, the
-RTI step is damped; not a default either, see its docstring).
+"hpipm (u-reg 0.01)" rows add ``MpcSettings.input_weight = 0.01`` (a small curvature on every input; not a
+default); "hpipm (damp 0.03)" rows set ``MpcSettings.input_damping = 0.03`` (Levenberg-Marquardt damping on the
+inputs: the objective is unchanged, the RTI step is damped; not a default either, see its docstring).
 
-Baseline: CasADi's ipopt on the same OCP (the same RK4 multiple shooting, bounds and exact objective from
-``CostBuilder.objective``), solved to convergence (tol 1e-8) at every step from the same kind of warm start (the
-previous solution shifted by one stage, primal and dual), in its own closed loop of 60 steps; exact Hessian except
-in dmpc (limited-memory: its exact Hessian needs third derivatives of the network).
+Baseline: CasADi's ipopt on the same OCP (multiple shooting on the same ``model.discrete_dynamics()``, the bounds of
+``MpcSolver.variable_bounds`` and the exact objective from ``CostBuilder.objective``), solved to convergence (tol
+1e-8) at every step from the same kind of warm start (the previous solution shifted by one stage, primal and dual;
+a cold start from ``MpcSolver.cold_plan``), in its own closed loop of 60 steps; exact Hessian except in dmpc
+(limited-memory: its exact Hessian needs third derivatives of the network).
 
 Run: ``python benchmarks/mpc_speed.py [--quick]``; writes ``benchmarks/results/mpc_speed.json``.
 """
@@ -36,9 +36,11 @@ Run: ``python benchmarks/mpc_speed.py [--quick]``; writes ``benchmarks/results/m
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -48,7 +50,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from sb3_dvmpc.mpc import HPIPM_FAST_OPTIONS, CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec
+from sb3_dvmpc.mpc import CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec
 from sb3_dvmpc.mpc.settings import MODES, VALUE_MODES
 from ugv_envs.prediction import UGVPredictionModel
 
@@ -197,7 +199,6 @@ def rti_solver(
     qp_solver: str,
     n: int,
     iterations: int,
-    fast: bool = False,
     value: str = "random",
     input_weight: float = 0.0,
     input_damping: float = 0.0,
@@ -206,13 +207,11 @@ def rti_solver(
     """A built RTI solver as ``solve(obs, episode_start)`` and its row's labels."""
     model = _env(n).unwrapped.prediction_model()
     spec, theta = value_weights(model, value, design=design)
-    qp_options = HPIPM_FAST_OPTIONS if fast else {}
     settings = MpcSettings(
         mode=mode,
         qp_solver=qp_solver,
         horizon=n,
         sqp_iterations=iterations,
-        qp_options=qp_options,
         input_weight=input_weight,
         input_damping=input_damping,
         **DESIGNS[design]["settings"],
@@ -225,8 +224,7 @@ def rti_solver(
         return r.action, r.iterations, r.success, r.warm_started
 
     solve(_env(n).reset(seed=0)[0], True)  # build outside the timing
-    label = f"{qp_solver} (fast)" if fast else qp_solver
-    label = f"{label} (u-reg {input_weight:g})" if input_weight > 0 else label
+    label = f"{qp_solver} (u-reg {input_weight:g})" if input_weight > 0 else qp_solver
     label = f"{label} (damp {input_damping:g})" if input_damping > 0 else label
     labels = {"solver": label, "mode": mode, "value": value_label(mode, value), "N": n, "iterations_per_step": iterations}
     return solve, {**labels, "design": design if mode in VALUE_MODES else "-"}
@@ -239,7 +237,7 @@ class IpoptMpc:
         self.model, self.n = model, n
         settings = MpcSettings(mode=mode, horizon=n, **DESIGNS["mlp"]["settings"])
         solver = MpcSolver(model, settings, spec)
-        f_d = solver._discrete_dynamics()  # the RTI's own discretisation
+        f_d = model.discrete_dynamics()  # the RTI's own discretisation
         costs = CostBuilder(model, settings, spec)
         nx, nu, nr = model.nx, model.nu, model.nr
         nz = nx + nu
@@ -262,7 +260,7 @@ class IpoptMpc:
             "ipopt.max_iter": 200,
         }
         self.nlp = ca.nlpsol("ipopt_mpc", "ipopt", {"x": w, "p": p, "f": objective, "g": g}, opts)
-        self.lbx, self.ubx = solver._variable_bounds()
+        self.lbx, self.ubx = solver.variable_bounds()
         self.theta = ca.DM(theta)  # cached: converting 4,609 weights per call would dominate
         self.solver = solver
         self.prev: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -272,7 +270,7 @@ class IpoptMpc:
         nx, nu = m.nx, m.nu
         x0, ref = m.split_observation(obs, n)
         if start or self.prev is None:
-            xs, us = self.solver._cold_plan(x0)
+            xs, us = self.solver.cold_plan(x0)
             lam_g, lam_x = 0.0, 0.0
         else:
             x_prev, u_prev, obs_prev, lam = self.prev
@@ -316,49 +314,16 @@ def machine_reference() -> float:
     return (time.perf_counter() - t0) / 2000 * 1e6
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer steps and no qpoases at N=40 (a smoke run)")
-    args = parser.parse_args()
-    # The machine is shared: every RTI row runs `rounds` closed loops of `steps` steps, the rounds interleaved over
-    # all rows, so that every row sees the same load; its figures pool all its steps. qpOASES and ipopt (slow
-    # baselines, 10x or more) run one round.
-    rounds, steps = (1, 60) if args.quick else (3, 100)
-    info = {
-        "platform": platform.platform(),
-        "cpu_count": os.cpu_count(),
-        "loadavg_start": os.getloadavg(),
-        "reference_call_us": machine_reference(),
-        "casadi": ca.__version__,
-    }
-    rows = []
-    header = (
-        f"{'solver':18s} {'mode':7s} {'design':6s} {'value':7s} {'N':>3s} {'it':>3s} {'median':>8s} {'p95':>8s} {'cpu':>8s} "
-        f"{'cpu p95':>8s} {'warm p95':>8s} {'cold%':>5s} {'SQP it':>6s} {'fail':>4s} {'RMS m':>7s}"
-    )
-    print(header)
-
-    def show(row: dict[str, Any]) -> None:
-        rows.append(row)
-        it = "-" if row["iterations_per_step"] is None else str(row["iterations_per_step"])
-        print(
-            f"{row['solver']:18s} {row['mode']:7s} {row['design']:6s} {row['value']:7s} {row['N']:3d} {it:>3s} "
-            f"{row['median_ms']:8.3f} "
-            f"{row['p95_ms']:8.3f} {row['cpu_median_ms']:8.3f} {row['cpu_p95_ms']:8.3f} {row['warm_p95_ms']:8.3f} "
-            f"{100 * row['cold_share']:5.1f} {row['sqp_iterations']:6.2f} "
-            f"{row['failures']:4d} {row['tracking_rms']:7.4f}",
-            flush=True,
-        )
-
+def row_specs(quick: bool) -> list[dict[str, Any]]:
+    """The RTI rows' arguments of :func:`rti_solver`, in table order."""
     specs: list[dict[str, Any]] = []
     for mode in MODES:
         for qp_solver in ("hpipm", "qpoases"):
             for n in (10, 20, 40):
-                if not (args.quick and qp_solver == "qpoases" and n == 40):
+                if not (quick and qp_solver == "qpoases" and n == 40):
                     specs.append({"mode": mode, "qp_solver": qp_solver, "n": n, "iterations": 1})
         for iterations in (2, 5):
             specs.append({"mode": mode, "qp_solver": "hpipm", "n": 20, "iterations": iterations})
-        specs.append({"mode": mode, "qp_solver": "hpipm", "n": 20, "iterations": 1, "fast": True})
         if mode in VALUE_MODES:
             for n in (10, 20, 40):
                 specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, "value": "fitted"})
@@ -382,89 +347,175 @@ def main() -> None:
                 specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, "value": value, "design": "icnn"})
             specs.append({"mode": mode, "qp_solver": "hpipm", "n": 5, "iterations": 1, "value": value})
     specs += [{"mode": mode, "qp_solver": "hpipm", "n": 5, "iterations": 1} for mode in ("naive", "expert")]
-    # The other offered plugins, at N = 20 (one round): speed, and how often their answer fails our own check.
-    for qp_solver in ("osqp", "piqp", "daqp", "proxqp"):
-        specs += [{"mode": mode, "qp_solver": qp_solver, "n": 20, "iterations": 1} for mode in MODES]
+    return specs
+
+
+def run_rows(specs: list[dict[str, Any]], rounds: int, steps: int) -> list[dict[str, Any]]:
+    """Build every row's solver, then run ``rounds`` closed loops of ``steps`` steps per row, the rounds interleaved
+    over all rows so that every row sees the same load (qpOASES rows, a slow baseline, run one round)."""
     built = [rti_solver(**spec) for spec in specs]
     samples: list[dict[str, list] | None] = [None] * len(specs)
     for r in range(rounds):
         for i, (spec, (solve, _)) in enumerate(zip(specs, built, strict=True)):
             if r == 0 or spec["qp_solver"] == "hpipm":
                 samples[i] = closed_loop(solve, spec["n"], steps, samples[i])
+    rows = []
     for (_, labels), sample in zip(built, samples, strict=True):
         assert sample is not None
-        show({**labels, **summarise(sample)})
-    for mode in MODES:
-        show(ipopt_row(mode, 20, 60))
+        rows.append({**labels, **summarise(sample)})
+    return rows
 
-    def find(
-        mode: str, solver: str, n: int, it: int | None = 1, value: str = "random", design: str = "mlp"
-    ) -> dict[str, Any]:
-        value, design = value_label(mode, value), (design if mode in VALUE_MODES else "-")
-        return next(
-            r
-            for r in rows
-            if r["mode"] == mode
-            and r["solver"] == solver
-            and r["N"] == n
-            and r["iterations_per_step"] == it
-            and r["value"] == value
-            and r["design"] == design
-        )
 
+HEADER = (
+    f"{'solver':18s} {'mode':7s} {'design':6s} {'value':7s} {'N':>3s} {'it':>3s} {'median':>8s} {'p95':>8s} {'cpu':>8s} "
+    f"{'cpu p95':>8s} {'warm p95':>8s} {'cold%':>5s} {'SQP it':>6s} {'fail':>4s} {'RMS m':>7s}"
+)
+
+
+def format_row(row: dict[str, Any]) -> str:
+    """One table line under :data:`HEADER`."""
+    it = "-" if row["iterations_per_step"] is None else str(row["iterations_per_step"])
+    return (
+        f"{row['solver']:18s} {row['mode']:7s} {row['design']:6s} {row['value']:7s} {row['N']:3d} {it:>3s} "
+        f"{row['median_ms']:8.3f} "
+        f"{row['p95_ms']:8.3f} {row['cpu_median_ms']:8.3f} {row['cpu_p95_ms']:8.3f} {row['warm_p95_ms']:8.3f} "
+        f"{100 * row['cold_share']:5.1f} {row['sqp_iterations']:6.2f} "
+        f"{row['failures']:4d} {row['tracking_rms']:7.4f}"
+    )
+
+
+def find(
+    rows: list[dict[str, Any]], mode: str, solver: str, n: int, it: int | None = 1, value: str = "random", design: str = "mlp"
+) -> dict[str, Any]:
+    """The row of these labels."""
+    value, design = value_label(mode, value), (design if mode in VALUE_MODES else "-")
+    return next(
+        r
+        for r in rows
+        if r["mode"] == mode
+        and r["solver"] == solver
+        and r["N"] == n
+        and r["iterations_per_step"] == it
+        and r["value"] == value
+        and r["design"] == design
+    )
+
+
+def mode_summary(rows: list[dict[str, Any]], mode: str) -> dict[str, Any]:
+    """The headline ratios of one mode at the default random value: N = 20, against ipopt, N, iterations, qpOASES."""
+    rti = find(rows, mode, "hpipm", 20)
+    return {
+        "hpipm_N20_median_ms": rti["median_ms"],
+        "hpipm_N20_p95_over_median": rti["p95_ms"] / rti["median_ms"],
+        "hpipm_N20_cpu_p95_over_median": rti["cpu_p95_ms"] / rti["cpu_median_ms"],
+        "hpipm_N20_warm_p95_over_median": rti["warm_p95_ms"] / rti["median_ms"],
+        "hpipm_N20_cold_share": rti["cold_share"],
+        "ipopt_over_rti": find(rows, mode, "ipopt (converged)", 20, None)["median_ms"] / rti["median_ms"],
+        "hpipm_N40_over_N10": find(rows, mode, "hpipm", 40)["median_ms"] / find(rows, mode, "hpipm", 10)["median_ms"],
+        "ms_per_extra_iteration": (find(rows, mode, "hpipm", 20, 5)["median_ms"] - rti["median_ms"]) / 4,
+        "qpoases_over_hpipm_N20": find(rows, mode, "qpoases", 20)["median_ms"] / rti["median_ms"],
+    }
+
+
+def fitted_summary(rows: list[dict[str, Any]], mode: str) -> dict[str, Any]:
+    """The headline figures of a value mode with the fitted value."""
+    fit = find(rows, mode, "hpipm", 20, value="fitted")
+    n40, n10 = (find(rows, mode, "hpipm", n, value="fitted")["median_ms"] for n in (40, 10))
+    return {
+        "hpipm_N20_median_ms": fit["median_ms"],
+        "hpipm_N20_p95_over_median": fit["p95_ms"] / fit["median_ms"],
+        "hpipm_N20_cpu_p95_over_median": fit["cpu_p95_ms"] / fit["cpu_median_ms"],
+        "hpipm_N40_over_N10": n40 / n10,
+        "ms_per_extra_iteration": (find(rows, mode, "hpipm", 20, 5, value="fitted")["median_ms"] - fit["median_ms"]) / 4,
+        "tracking_rms": fit["tracking_rms"],
+    }
+
+
+def damping_summary(rows: list[dict[str, Any]], mode: str) -> dict[str, Any]:
+    """The "damp" rows of one mode, per value version."""
+    damped = f"hpipm (damp {DAMPING:g})"
+    out: dict[str, Any] = {"input_damping": DAMPING}
+    for value in values_of(mode):
+        row = find(rows, mode, damped, 20, value=value)
+        entry = {
+            "hpipm_N20_median_ms": row["median_ms"],
+            "hpipm_N20_p95_over_median": row["p95_ms"] / row["median_ms"],
+            "hpipm_N20_warm_p95_over_median": row["warm_p95_ms"] / row["median_ms"],
+            "tracking_rms": row["tracking_rms"],
+        }
+        if value == "fitted":
+            n40, n10 = (find(rows, mode, damped, n, value=value)["median_ms"] for n in (40, 10))
+            entry["hpipm_N40_over_N10"] = n40 / n10
+        out[value_label(mode, value)] = entry
+    return out
+
+
+def icnn_summary(rows: list[dict[str, Any]], mode: str) -> dict[str, Any]:
+    """The default design against the paper's, same run, same value version and horizon."""
+    out = {}
+    for value in ("random", "fitted"):
+        for n in (5, 20):
+            icnn = find(rows, mode, "hpipm", n, value=value, design="icnn")
+            mlp = find(rows, mode, "hpipm", n, value=value)
+            out[f"{value}_N{n}"] = {
+                "median_ms": icnn["median_ms"],
+                "over_mlp": icnn["median_ms"] / mlp["median_ms"],
+                "tracking_rms": icnn["tracking_rms"],
+            }
+    return out
+
+
+def summary_of(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The summary of the JSON file: per mode, the ratios that the README quotes."""
     summary: dict[str, Any] = {}
     for mode in MODES:
-        rti = find(mode, "hpipm", 20)
-        summary[mode] = {
-            "hpipm_N20_median_ms": rti["median_ms"],
-            "hpipm_N20_p95_over_median": rti["p95_ms"] / rti["median_ms"],
-            "hpipm_N20_cpu_p95_over_median": rti["cpu_p95_ms"] / rti["cpu_median_ms"],
-            "hpipm_N20_warm_p95_over_median": rti["warm_p95_ms"] / rti["median_ms"],
-            "hpipm_N20_cold_share": rti["cold_share"],
-            "ipopt_over_rti": find(mode, "ipopt (converged)", 20, None)["median_ms"] / rti["median_ms"],
-            "hpipm_N40_over_N10": find(mode, "hpipm", 40)["median_ms"] / find(mode, "hpipm", 10)["median_ms"],
-            "ms_per_extra_iteration": (find(mode, "hpipm", 20, 5)["median_ms"] - rti["median_ms"]) / 4,
-            "qpoases_over_hpipm_N20": find(mode, "qpoases", 20)["median_ms"] / rti["median_ms"],
-            "hpipm_fast_N20_median_ms": find(mode, "hpipm (fast)", 20)["median_ms"],
-        }
+        summary[mode] = mode_summary(rows, mode)
         if mode in VALUE_MODES:
-            fit = find(mode, "hpipm", 20, value="fitted")
-            summary[mode]["fitted_value"] = {
-                "hpipm_N20_median_ms": fit["median_ms"],
-                "hpipm_N20_p95_over_median": fit["p95_ms"] / fit["median_ms"],
-                "hpipm_N20_cpu_p95_over_median": fit["cpu_p95_ms"] / fit["cpu_median_ms"],
-                "hpipm_N40_over_N10": find(mode, "hpipm", 40, value="fitted")["median_ms"]
-                / find(mode, "hpipm", 10, value="fitted")["median_ms"],
-                "ms_per_extra_iteration": (find(mode, "hpipm", 20, 5, value="fitted")["median_ms"] - fit["median_ms"]) / 4,
-                "tracking_rms": fit["tracking_rms"],
-            }
-        damped = f"hpipm (damp {DAMPING:g})"
-        summary[mode]["input_damping"] = {"input_damping": DAMPING}
-        for value in values_of(mode):
-            row = find(mode, damped, 20, value=value)
-            entry = {
-                "hpipm_N20_median_ms": row["median_ms"],
-                "hpipm_N20_p95_over_median": row["p95_ms"] / row["median_ms"],
-                "hpipm_N20_warm_p95_over_median": row["warm_p95_ms"] / row["median_ms"],
-                "tracking_rms": row["tracking_rms"],
-            }
-            if value == "fitted":
-                entry["hpipm_N40_over_N10"] = (
-                    find(mode, damped, 40, value=value)["median_ms"] / find(mode, damped, 10, value=value)["median_ms"]
-                )
-            summary[mode]["input_damping"][value_label(mode, value)] = entry
+            summary[mode]["fitted_value"] = fitted_summary(rows, mode)
+        summary[mode]["input_damping"] = damping_summary(rows, mode)
         if mode in VALUE_MODES:
-            # The default design against the paper's, same run, same value version and horizon.
-            summary[mode]["icnn_design"] = {
-                f"{value}_N{n}": {
-                    "median_ms": find(mode, "hpipm", n, value=value, design="icnn")["median_ms"],
-                    "over_mlp": find(mode, "hpipm", n, value=value, design="icnn")["median_ms"]
-                    / find(mode, "hpipm", n, value=value)["median_ms"],
-                    "tracking_rms": find(mode, "hpipm", n, value=value, design="icnn")["tracking_rms"],
-                }
-                for value in ("random", "fitted")
-                for n in (5, 20)
-            }
+            summary[mode]["icnn_design"] = icnn_summary(rows, mode)
+    return summary
+
+
+def silence_native_stdout() -> None:
+    """Send what C libraries print to fd 1 to /dev/null, keeping Python's ``print`` on the terminal.
+
+    qpOASES prints its licence banner each time a solver is built (whatever its ``printLevel``) and ipopt its own;
+    the table is what this benchmark is for.
+    """
+    sys.stdout.flush()
+    terminal = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.close(devnull)
+    sys.stdout = io.TextIOWrapper(os.fdopen(terminal, "wb"), line_buffering=True)
+
+
+def main() -> None:
+    silence_native_stdout()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer steps and no qpoases at N=40 (a smoke run)")
+    args = parser.parse_args()
+    # The machine is shared: every RTI row runs `rounds` closed loops of `steps` steps, the rounds interleaved over
+    # all rows, so that every row sees the same load; its figures pool all its steps. qpOASES and ipopt (slow
+    # baselines, 10x or more) run one round.
+    rounds, steps = (1, 60) if args.quick else (3, 100)
+    info = {
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "loadavg_start": os.getloadavg(),
+        "reference_call_us": machine_reference(),
+        "casadi": ca.__version__,
+    }
+    print(HEADER)
+    rows = run_rows(row_specs(args.quick), rounds, steps)
+    for row in rows:
+        print(format_row(row), flush=True)
+    for mode in MODES:
+        rows.append(ipopt_row(mode, 20, 60))
+        print(format_row(rows[-1]), flush=True)
+    summary = summary_of(rows)
     info["fitted_value"] = dict(_FIT_STATS)
     info["loadavg_end"] = os.getloadavg()
     print(json.dumps(summary, indent=1))

@@ -190,12 +190,12 @@ def test_qp_gradient_and_cost_are_those_of_the_exact_objective(mode: str, extra:
 
 
 def test_difference_stage_node_weights_are_the_telescoped_sum() -> None:
-    """``sum_k -gamma^k (V_(k+1) - V_k) - w_T gamma^N V_N`` puts ``-omega_k V_k`` on node k (hand-computed, N = 3)."""
-    g, w_t = 0.9, 2.0
-    cb = CostBuilder(MODEL, MpcSettings(mode="dmpc", value_stage="difference", gamma=g, terminal_value_weight=w_t), SPEC)
-    np.testing.assert_allclose(cb.node_value_weights(3), [-1.0, 1 - g, (1 - g) * g, g**2 + w_t * g**3], rtol=1e-14)
-    lie = CostBuilder(MODEL, MpcSettings(mode="dmpc", value_stage="lie", gamma=g, terminal_value_weight=w_t), SPEC)
-    np.testing.assert_allclose(lie.node_value_weights(3), [0.0, 0.0, 0.0, w_t * g**3], rtol=1e-14)
+    """``sum_k -gamma^k (V_(k+1) - V_k) - gamma^N V_N`` puts ``-omega_k V_k`` on node k (hand-computed, N = 3)."""
+    g = 0.9
+    cb = CostBuilder(MODEL, MpcSettings(mode="dmpc", value_stage="difference", gamma=g), SPEC)
+    np.testing.assert_allclose(cb.node_value_weights(3), [-1.0, 1 - g, (1 - g) * g, g**2 + g**3], rtol=1e-14)
+    lie = CostBuilder(MODEL, MpcSettings(mode="dmpc", value_stage="lie", gamma=g), SPEC)
+    np.testing.assert_allclose(lie.node_value_weights(3), [0.0, 0.0, 0.0, g**3], rtol=1e-14)
     # gamma = 1: the sum telescopes to V_N - V_0 exactly.
     one = CostBuilder(MODEL, MpcSettings(mode="dmpc", value_stage="difference", gamma=1.0), SPEC)
     np.testing.assert_allclose(one.node_value_weights(4), [-1.0, 0.0, 0.0, 0.0, 2.0])

@@ -68,6 +68,11 @@ class DoubleIntegrator:
         x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
         return ca.Function("f", [x, u], [ca.vertcat(x[1], u[0])])
 
+    def discrete_dynamics(self) -> ca.Function:
+        # Exact for the double integrator with u held over dt.
+        x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
+        return ca.Function("F", [x, u], [ca.vertcat(x[0] + self.dt * x[1] + 0.5 * self.dt**2 * u[0], x[1] + self.dt * u[0])])
+
     def split_observation(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(obs, dtype=float), np.zeros((horizon + 1, 1))
 
@@ -100,11 +105,11 @@ class DoubleIntegrator:
 
 
 def _riccati_first_input(model: DoubleIntegrator, x0: np.ndarray, n: int) -> np.ndarray:
-    """u_0 of the finite-horizon LQR for the RK4-discretised system (backward Riccati recursion)."""
+    """u_0 of the finite-horizon LQR for the discretised system (backward Riccati recursion)."""
     a_c = np.array([[0.0, 1.0], [0.0, 0.0]])
     b_c = np.array([[0.0], [1.0]])
     h = model.dt
-    # RK4 with the input held is exact up to 4th order: x+ = T(hA) x + h (I + hA/2 + (hA)^2/6 + (hA)^3/24) B u.
+    # The zero-order-hold discretisation x+ = e^(hA) x + h (I + hA/2 + (hA)^2/6 + ...) B u (the series ends: A^2 = 0).
     ha = h * a_c
     eye = np.eye(2)
     a_d = eye + ha + ha @ ha / 2 + ha @ ha @ ha / 6 + ha @ ha @ ha @ ha / 24
@@ -409,6 +414,48 @@ def test_input_damping_adds_to_the_input_diagonal_only(mode: str) -> None:
     np.testing.assert_allclose(damped[0] - plain[0], np.diag(expected), atol=1e-12)
     for before, after in zip(plain[1:], damped[1:], strict=True):  # g, a, gap, lbx, ubx, cost
         np.testing.assert_array_equal(before, after)
+
+
+def test_variable_bounds_repeat_the_model_bounds_on_every_stage() -> None:
+    model = UGVPredictionModel(preview_steps=4)
+    lb, ub = MpcSolver(model, MpcSettings(mode="expert", horizon=4)).variable_bounds()
+    x_lb, x_ub, u_lb, u_ub = model.bounds()
+    nz = model.nx + model.nu
+    assert lb.shape == ub.shape == (4 * nz + model.nx,)
+    for k in range(4):  # [x0 u0 x1 u1 ... x4]
+        np.testing.assert_array_equal(lb[k * nz : (k + 1) * nz], np.concatenate([x_lb, u_lb]))
+        np.testing.assert_array_equal(ub[k * nz : (k + 1) * nz], np.concatenate([x_ub, u_ub]))
+    np.testing.assert_array_equal(lb[4 * nz :], x_lb)
+    np.testing.assert_array_equal(ub[4 * nz :], x_ub)
+
+
+class _UnboundedModel(DoubleIntegrator):
+    def bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return -np.inf * np.ones(2), np.inf * np.ones(2), -np.ones(1), np.ones(1)
+
+
+def test_infinite_bounds_are_refused() -> None:
+    solver = MpcSolver(_UnboundedModel(), MpcSettings(mode="expert", horizon=5))
+    with pytest.raises(ValueError, match="finite"):
+        solver.variable_bounds()
+
+
+def test_cold_plan_rolls_x0_out_with_zero_input() -> None:
+    model = UGVPredictionModel()
+    solver = MpcSolver(model, MpcSettings(mode="expert"))
+    x0 = np.array([0.1, -0.2, 0.3, 0.8, 0.5])
+    xs, us = solver.cold_plan(x0)
+    assert xs.shape == (21, model.nx) and us.shape == (20, model.nu)
+    np.testing.assert_array_equal(us, 0.0)
+    f_d = model.discrete_dynamics()
+    expected = [x0]
+    for _ in range(20):
+        expected.append(np.array(f_d(expected[-1], np.zeros(model.nu))).ravel())
+    np.testing.assert_allclose(xs, np.array(expected), rtol=1e-13, atol=1e-13)
+    again, _ = solver.cold_plan(x0)
+    assert again is not xs  # new arrays, not views of the solver's buffers
+    with pytest.raises(ValueError, match="shape"):
+        solver.cold_plan(x0[:3])
 
 
 def test_horizon_beyond_the_preview_is_refused() -> None:

@@ -183,7 +183,7 @@ def test_batched_hessian_matches_casadi_ad(spec: ValueSpec) -> None:
     """The forward-Jacobian form of the input Hessian (and its V, G) against CasADi's AD, point by point."""
     m, n = 4, spec.n_in
     s_mx, th_mx = ca.MX.sym("S", n, m), ca.MX.sym("t", spec.n_params)
-    batched = ca.Function("h", [s_mx, th_mx], list(casadi_value_hessian(spec, s_mx, th_mx, "classic")))
+    batched = ca.Function("h", [s_mx, th_mx], list(casadi_value_hessian(spec, s_mx, th_mx)))
     theta = _random_net(spec, 5).mpc_parameters()
     s1 = ca.SX.sym("s", n)
     v1 = casadi_value_expr(spec, s1, ca.DM(theta))

@@ -2,12 +2,12 @@
 
 from .costs import CostBuilder
 from .interface import PredictionModel, check_prediction_model
-from .settings import HPIPM_FAST_OPTIONS, MODES, QP_SOLVERS, VALUE_CURVATURES, MpcSettings
-from .sqp import MpcResult, MpcSolver
+from .result import MpcResult
+from .settings import MODES, QP_SOLVERS, VALUE_CURVATURES, MpcSettings
+from .sqp import MpcSolver
 from .value import ValueNet, ValueSpec, casadi_value, flat_parameters, load_flat_parameters
 
 __all__ = [
-    "HPIPM_FAST_OPTIONS",
     "MODES",
     "QP_SOLVERS",
     "VALUE_CURVATURES",

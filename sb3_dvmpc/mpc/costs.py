@@ -7,11 +7,11 @@ fixed; the terminal stage has no input and passes zeros):
 
 * ``naive``: stage ``R(x_k)``; terminal ``R(x_N)`` (the reward as stage and terminal cost);
 * ``expert``: stage ``e_k^T Q e_k + u_k^T R u_k`` with ``e = model.tracking_error``; terminal ``e_N^T Q_N e_N``;
-* ``tdmpc``: stage ``R(x_k)``; terminal ``R(x_N) - w_T gamma^N V(x_N)`` (paper eq. 3);
-* ``dmpc``: stage ``-gamma^k dt dV/dt (x_k, u_k) + w_r R(x_k)``; terminal ``w_r R(x_N) - w_T gamma^N V(x_N)``
+* ``tdmpc``: stage ``R(x_k)``; terminal ``R(x_N) - gamma^N V(x_N)`` (paper eq. 3);
+* ``dmpc``: stage ``-gamma^k dt dV/dt (x_k, u_k) + w_r R(x_k)``; terminal ``w_r R(x_N) - gamma^N V(x_N)``
   (paper eq. 5);
 
-plus ``input_weight * |u_k|^2`` on every stage (``w_T`` = ``terminal_value_weight``, ``w_r`` = ``reward_weight``).
+plus ``input_weight * |u_k|^2`` on every stage (``w_r`` = ``reward_weight``).
 ``V(x, ref) = V_theta(model.value_input(x, ref))``; ``dV/dt`` is its
 Lie derivative along the nominal dynamics **and** the reference's motion,
 ``dV/dt = dV/dx . f(x, u) + dV/dref . (ref_{k+1} - ref_k) / dt``, since the value depends on the state through its
@@ -21,7 +21,7 @@ Curvature (the QP's Hessian, PSD by construction; the SQP adds ``mu * I``):
 
 * least-squares terms ``|rho|^2`` (the expert cost, the input regulariser, and the reward when the model offers
   ``reward_residuals`` with ``reward = -|rho|^2``): Gauss-Newton ``2 J^T J``;
-* the terminal value term ``c = -w_T gamma^N V``: ``g g^T`` (``"outer_product"``) or ``g g^T / (2 max(c, eps))``
+* the terminal value term ``c = -gamma^N V``: ``g g^T`` (``"outer_product"``) or ``g g^T / (2 max(c, eps))``
   (``"gauss_newton"``, the Gauss-Newton form of ``c = (sqrt(c))^2``), ``g = grad c``;
 * the dmpc stage value terms and any reward without residuals: the outer product ``g g^T`` of their gradient, or for a
   nonnegative cost term its Gauss-Newton form as above.
@@ -39,7 +39,7 @@ import numpy as np
 
 from .interface import PredictionModel
 from .settings import VALUE_MODES, MpcSettings
-from .value import ValueSpec, available_blas, casadi_value_expr, casadi_value_hessian, casadi_value_oracle
+from .value import ValueSpec, casadi_value_expr, casadi_value_hessian, casadi_value_oracle
 
 REWARD_MODES: tuple[str, ...] = ("naive", "tdmpc")
 """Modes whose cost always contains the reward (dmpc too when ``reward_weight > 0``)."""
@@ -168,7 +168,7 @@ class CostBuilder:
     def value_oracle(self, s: ca.MX, theta: ca.MX, q: ca.MX | None) -> tuple[ca.MX, ca.MX, ca.MX | None]:
         """``V``, ``G``, ``HQ`` of input columns ``s (n_value, M)`` (see :func:`casadi_value_oracle`)."""
         assert self.value_spec is not None
-        return casadi_value_oracle(self.value_spec, s, theta, q, available_blas(self.settings.value_blas))
+        return casadi_value_oracle(self.value_spec, s, theta, q)
 
     # ---- the terms ------------------------------------------------------------------------------------------------
 
@@ -280,15 +280,15 @@ class CostBuilder:
     def node_value_weights(self, horizon: int) -> np.ndarray:
         """``omega (N+1,)``: the value enters node ``k`` as ``-omega_k V(x_k)`` (besides the Lie stage terms).
 
-        TDMPC and the Lie form weigh the last node only, ``w_T gamma^N``. The difference form sums
+        TDMPC and the Lie form weigh the last node only, ``gamma^N``. The difference form sums
         ``-gamma^k (V_(k+1) - V_k)`` over the stages: ``omega_0 = -1`` (a constant, ``x_0`` is fixed),
-        ``omega_k = (1 - gamma) gamma^(k-1)`` for ``k = 1..N-1`` and ``omega_N = gamma^(N-1) + w_T gamma^N``.
+        ``omega_k = (1 - gamma) gamma^(k-1)`` for ``k = 1..N-1`` and ``omega_N = gamma^(N-1) + gamma^N``.
         """
         s, n = self.settings, horizon
         omega = np.zeros(n + 1)
         if not self.uses_value:
             return omega
-        omega[n] = s.terminal_value_weight * s.gamma**n
+        omega[n] = s.gamma**n
         if self.difference_stages:
             omega[0] -= 1.0
             omega[1:n] += (1 - s.gamma) * s.gamma ** np.arange(n - 1)
@@ -297,7 +297,7 @@ class CostBuilder:
 
     def value_terminal_function(self) -> ca.Function:
         """``Function([x, ref, disc, V, G, HS], [c, g, H])`` of ``c = -disc V`` at a node (the terminal one: ``disc =
-        w_T gamma^N``, see :meth:`node_value_weights`); the curvature follows :attr:`curvature`, and
+        gamma^N``, see :meth:`node_value_weights`); the curvature follows :attr:`curvature`, and
         ``"hessian"`` reads the value's input Hessian ``HS = d^2V/ds^2 (n_value, n_value)`` (otherwise unused)."""
         m = self.model
         x, ref, disc, v, g_v = self.x, self.ref, self.disc, self.v_sym, self.g_sym
@@ -322,7 +322,7 @@ class CostBuilder:
         """``V (1, M)``, ``G (n_value, M)`` and ``d^2V/ds^2`` of input columns ``s (n_value, M)`` as
         ``(n_value, n_value M)``, block ``j`` the Hessian at point ``j`` (see :func:`casadi_value_hessian`)."""
         assert self.value_spec is not None
-        return casadi_value_hessian(self.value_spec, s, theta, available_blas(self.settings.value_blas))
+        return casadi_value_hessian(self.value_spec, s, theta)
 
     # ---- the whole objective, for checks and the NLP baseline ----------------------------------------------------
 
@@ -355,5 +355,5 @@ class CostBuilder:
                 )
                 for k in range(n):
                     total += -(gamma**k) * m.dt * rate(xs[:, k], us[:, k], ref[:, k], ref[:, k + 1], theta)
-            total += -s.terminal_value_weight * gamma**n * values[n]
+            total += -(gamma**n) * values[n]
         return total

@@ -46,7 +46,12 @@ class PredictionModel(Protocol):
     """False for rewards such as the sparse box reward: modes that put the reward in the cost then refuse the model."""
 
     def dynamics(self) -> ca.Function:
-        """The nominal continuous dynamics ``Function([x (nx), u (nu)], [x_dot (nx)])``."""
+        """The nominal continuous dynamics ``Function([x (nx), u (nu)], [x_dot (nx)])`` (the DMPC Lie stage reads it)."""
+        ...
+
+    def discrete_dynamics(self) -> ca.Function:
+        """The nominal model over one period ``dt``, ``Function([x (nx), u (nu)], [x_next (nx)])``: the shooting map.
+        The model integrates its own dynamics (the integrator it shares with its simulator), so the MPC has none."""
         ...
 
     def split_observation(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
@@ -98,8 +103,8 @@ class PredictionModel(Protocol):
 
     # Optional fast path: CasADi forms of the three numpy maps that run on every control step. With all three,
     # MpcSolver fuses them into its own CasADi calls (the warm start's shift and consistency check, the cold guess
-    # and the action), which cut the Python part of a step from about 0.13 ms to a few tens of microseconds on the
-    # UGV. Each must agree with its numpy counterpart (a test per model); absent, the numpy members are used.
+    # and the action), so that no numpy map runs between the calls of a step. Each must agree with its numpy
+    # counterpart (a test per model); absent, the numpy members are used.
     # def observation_function(self, horizon: int) -> ca.Function:
     #     """``split_observation`` as ``Function([obs (obs_dim,)], [x0 (nx,), ref (nr, horizon + 1)])`` (references as
     #     columns); ``obs_dim`` is read from it, and observations of another length get a ``ValueError``."""

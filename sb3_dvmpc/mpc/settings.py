@@ -7,16 +7,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from .value import BLAS_BACKENDS
-
 MODES: tuple[str, ...] = ("naive", "expert", "tdmpc", "dmpc")
 """The objectives (see :mod:`sb3_dvmpc.mpc.costs`)."""
 VALUE_MODES: tuple[str, ...] = ("tdmpc", "dmpc")
 """Modes whose cost contains the learned value."""
-QP_SOLVERS: tuple[str, ...] = ("hpipm", "qpoases", "osqp", "piqp", "proxqp", "daqp")
-"""CasADi ``conic`` plugins that pass this package's tests (``hpipm`` exploits the OCP structure). In the closed loops
-of ``benchmarks/mpc_speed.py`` every other plugin was 2-6x slower than ``hpipm``, and ``proxqp``'s answers to DMPC's
-QPs broke the constraints by about 1e-3 in most steps (each one a counted failure with a safe action)."""
+QP_SOLVERS: tuple[str, ...] = ("hpipm", "qpoases")
+"""CasADi ``conic`` plugins offered for the SQP's QPs: ``hpipm`` (the default) exploits the OCP's stage structure;
+``qpoases`` (active set) is the paper's solver and the reference the tests compare with."""
 VALUE_CURVATURES: tuple[str, ...] = ("auto", "gauss_newton", "outer_product", "hessian")
 """How the QP approximates the Hessian of a node's value term ``c = -omega V(s(x))`` (the terminal one, and with
 ``value_stage="difference"`` every node's).
@@ -37,13 +34,6 @@ VALUE_STAGES: tuple[str, ...] = ("lie", "difference")
 ``dt dV/dt (x_k, u_k)``; ``"difference"`` the exact gain ``V(x_(k+1)) - V(x_k)`` along the discrete model."""
 
 
-HPIPM_FAST_OPTIONS: dict[str, Any] = {"hpipm": {"res_m_max": 1e-8}}
-"""``qp_options`` for a faster, less accurate HPIPM (merged over the default "speed_abs", mu0 = 1e-3, duality
-measure 1e-12): stopping at a duality measure of 1e-8 saved about one of 6 interior-point iterations on RTI QPs of the
-UGV with a random value; ill-conditioned tail inputs moved by up to 1e-2. At 1e-6 (two iterations saved) DMPC
-steps failed the step's own feasibility check in 118 of 250 closed-loop steps."""
-
-
 @dataclass(frozen=True)
 class MpcSettings:
     """Options of :class:`~sb3_dvmpc.mpc.sqp.MpcSolver` (the OCP, the SQP and the QP solver)."""
@@ -55,8 +45,8 @@ class MpcSettings:
     horizon: int = 20
     """Number of shooting intervals N, 1 <= N <= the model's ``max_horizon``."""
     qp_solver: str = "hpipm"
-    """CasADi conic plugin, one of ``QP_SOLVERS``. ``hpipm`` is the default: its cost grows linearly in N (see
-    ``benchmarks/mpc_speed.py``); ``qpoases`` is the paper's solver."""
+    """CasADi conic plugin, one of ``QP_SOLVERS``. ``hpipm`` is the default: its Riccati recursion makes a QP's cost
+    grow linearly in N; ``qpoases`` is the paper's solver."""
     qp_options: Mapping[str, Any] = field(default_factory=dict)
     """Extra plugin options merged over this package's defaults for the chosen solver (e.g. ``{"hpipm": {...}}``)."""
     sqp_iterations: int = 1
@@ -72,11 +62,9 @@ class MpcSettings:
     (the accelerations enter ``dV/dt`` only through ``f``), and for a curved value it overstates the gain of a step by
     ``-dt^2 / 2 f^T (d^2V/ds^2) f``, which rewards fast motion as such. The exact difference has neither bias: summed
     over the horizon it telescopes into value terms on the nodes, ``-(1 - gamma) gamma^(k-1) V(x_k)`` on
-    ``k = 1..N-1`` and ``-(gamma^(N-1) + w_T gamma^N) V(x_N)`` on the last, each as curved as the value is."""
+    ``k = 1..N-1`` and ``-(gamma^(N-1) + gamma^N) V(x_N)`` on the last, each as curved as the value is."""
     reward_weight: float = 0.0
     """dmpc only: weight of ``-reward`` added as a stage cost beside the value terms (0 is the paper's DMPC)."""
-    terminal_value_weight: float = 1.0
-    """Factor on the terminal value term ``-gamma^N V(x_N)`` in tdmpc and dmpc, >= 0."""
     value_curvature: str = "auto"
     """Hessian approximation of the value's node terms, one of ``VALUE_CURVATURES``."""
     value_curvature_floor: float = 0.05
@@ -86,27 +74,17 @@ class MpcSettings:
 
     It changes the QP's Hessian only, not the objective or the SQP's fixed point, but it does change the RTI closed
     loop, whose one step per sample it damps. In tdmpc and dmpc the terminal value gives the tail inputs almost no
-    curvature: undamped, their RTI step jumps between the input bounds at every sample and HPIPM needs about 6
-    interior-point iterations instead of 2 (``benchmarks/mpc_speed.py``, rows "damp"). Off by default: at tau = 0.6
-    it also changed the classical controllers (0.03: Naive's return over the four paths -60 -> -25, Expert's
-    -5.4 -> -5.8), and in ``benchmarks/learning.py`` (``t1_damp0.03``) TDMPC trained with it scored 0.61 where Naive
-    with the damping alone scored 0.64."""
+    curvature: undamped, their RTI step can jump between the input bounds at every sample, which costs HPIPM
+    interior-point iterations (``benchmarks/mpc_speed.py``, rows "damp"). Off by default, since it changes the closed
+    loop of every mode, the classical controllers' included."""
     input_weight: float = 0.0
     """Optional regulariser ``input_weight * |u_k|^2`` on every stage's input in every mode, >= 0 (e.g. to anchor
     DMPC on sparse rewards)."""
-    value_blas: str = "classic"
-    """Kernel of the value network's dense matrix products inside the step, one of
-    :data:`~sb3_dvmpc.mpc.value.BLAS_BACKENDS`: ``classic`` (the BLAS CasADi was built with; the value network with
-    its Hessian-vector products at N = 20 took a third of the ``reference`` kernel's time); falls back to
-    ``reference`` with a warning where the plugin is missing."""
-    rk4_substeps: int = 1
-    """RK4 steps per shooting interval, >= 1."""
     warm_start_tolerance: float = 0.2
     """A warm start is reused only if the shifted previous plan's state 1 is within this max-norm distance (state
-    units: m, rad, m/s, rad/s) of the new initial state; otherwise the solver cold-starts. On the UGV the model
-    mismatch moves state 1 by at most 0.03 (tau = 0.6) to 0.14 (tau = 0.8, mostly heading) per step in closed loop,
-    so 0.2 keeps every closed-loop warm start, while an unrelated observation (errors of tenths of metres or
-    radians) cold-starts."""
+    units: m, rad, m/s, rad/s) of the new initial state; otherwise the solver cold-starts. The default lies above
+    the per-step model mismatch of the UGV's closed loops, so that they keep every warm start, and below the errors
+    of an unrelated observation (tenths of metres or radians), which cold-starts."""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -119,17 +97,15 @@ class MpcSettings:
             )
         if self.value_stage not in VALUE_STAGES:
             raise ValueError(f"MpcSettings.value_stage={self.value_stage!r} is not allowed; allowed: {VALUE_STAGES}.")
-        if self.value_blas not in BLAS_BACKENDS:
-            raise ValueError(f"MpcSettings.value_blas={self.value_blas!r} is not allowed; allowed: {BLAS_BACKENDS}.")
         if not isinstance(self.qp_options, Mapping):
             raise ValueError(f"MpcSettings.qp_options={self.qp_options!r} must be a mapping of plugin options.")
-        ints = {"horizon": 1, "sqp_iterations": 1, "cold_start_iterations": 1, "rk4_substeps": 1}
+        ints = {"horizon": 1, "sqp_iterations": 1, "cold_start_iterations": 1}
         for name, low in ints.items():
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"MpcSettings.{name}={value!r} must be an int >= {low}.")
         positive = ("mu", "value_curvature_floor", "warm_start_tolerance")
-        nonnegative = ("reward_weight", "terminal_value_weight", "input_weight", "input_damping")
+        nonnegative = ("reward_weight", "input_weight", "input_damping")
         for name in (*positive, *nonnegative):
             value = getattr(self, name)
             ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)

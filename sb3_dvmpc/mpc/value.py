@@ -40,6 +40,7 @@ its passthrough ``P`` ``(out, n_in)`` row-major. For ``"mlp"`` that is the order
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import warnings
@@ -51,19 +52,16 @@ import numpy as np
 import torch
 from torch import nn
 
-# CasADi's bundled OpenBLAS (the "classic" kernel of the value's products) reads its thread count when it is first
-# loaded, at the value network's first product, after numpy's own OpenBLAS is loaded (so numpy is unaffected). Threads
-# do not pay on products this small (64 x 64 by 64 x a few hundred), and they stall the control step whenever the
-# other cores are busy, as they are while training. A user's own setting is kept.
+# CasADi's bundled OpenBLAS (the kernel of the oracles' dense products, see _dense_mtimes) reads its thread count when
+# it is first loaded, at the value network's first product, after numpy's own OpenBLAS is loaded (so numpy is
+# unaffected). Threads do not pay on products this small (64 x 64 by 64 x a few hundred), and they stall the control
+# step whenever the other cores are busy, as they are while training. A user's own setting is kept.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 ARCHITECTURES: tuple[str, ...] = ("mlp", "icnn")
 """The value networks (see the module docstring)."""
 ACTIVATIONS: tuple[str, ...] = ("tanh", "softplus")
 OUTPUTS: tuple[str, ...] = ("nonpositive", "linear")
-BLAS_BACKENDS: tuple[str, ...] = ("reference", "classic", "blasfeo")
-"""CasADi's kernels for dense numeric matrix products (``ca.mtimes(x, y, blas)``): ``reference`` is its triple loop,
-``classic`` the BLAS it was built with (OpenBLAS in the PyPI wheels), ``blasfeo`` BLASFEO."""
 
 
 @dataclass(frozen=True)
@@ -378,9 +376,9 @@ def casadi_value(spec: ValueSpec, sym: type = ca.SX) -> ca.Function:
 
 
 def _tanh(a: ca.MX) -> ca.MX:
-    # tanh through one exp: CasADi evaluates MX tanh elementwise at about 2.3 times the cost of an exp, and the DMPC
-    # oracle at N = 20 takes 2 x 64 x 21 of them. The form 1 - 2 / (e^{2a} + 1) saturates cleanly (e^{2a} = inf gives
-    # 1) and differs from tanh by a few 1e-16.
+    # tanh through one exp: CasADi's elementwise MX tanh costs more than an exp, and the DMPC oracle takes one per
+    # hidden unit and query point. The form 1 - 2 / (e^{2a} + 1) saturates cleanly (e^{2a} = inf gives 1) and differs
+    # from tanh by a few 1e-16.
     return 1 - 2 / (ca.exp(2 * a) + 1)
 
 
@@ -410,18 +408,23 @@ def _out_derivs(spec: ValueSpec, y: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
     return k * y, k * ca.DM.ones(y.shape), ca.DM.zeros(y.shape)
 
 
-def available_blas(blas: str) -> str:
-    """``blas`` if this CasADi build can load it, else ``"reference"`` (with a warning); ValueError if unknown."""
-    if blas not in BLAS_BACKENDS:
-        raise ValueError(f"blas={blas!r} is not allowed; allowed: {BLAS_BACKENDS}.")
-    if blas != "reference" and not ca.has_blas(blas):
-        warnings.warn(f"CasADi has no {blas!r} BLAS plugin here; the value network uses the reference kernel.", stacklevel=2)
-        return "reference"
-    return blas
+@functools.cache
+def _dense_kernel() -> str:
+    # The BLAS CasADi was built with (its "classic" plugin, OpenBLAS in the PyPI wheels): on the oracle's dense
+    # products it is much faster than CasADi's default triple loop ("reference"), the fallback where it is missing.
+    if ca.has_blas("classic"):
+        return "classic"
+    warnings.warn("CasADi has no 'classic' BLAS plugin here; the value network uses the reference kernel.", stacklevel=3)
+    return "reference"
+
+
+def _dense_mtimes(a: ca.MX, b: ca.MX) -> ca.MX:
+    """``a @ b`` for the oracles' dense numeric MX products, through :func:`_dense_kernel`'s BLAS."""
+    return ca.mtimes(a, b, _dense_kernel())
 
 
 def casadi_value_oracle(
-    spec: ValueSpec, s: ca.MX, theta: ca.MX, direction: ca.MX | None = None, blas: str = "reference"
+    spec: ValueSpec, s: ca.MX, theta: ca.MX, direction: ca.MX | None = None
 ) -> tuple[ca.MX, ca.MX, ca.MX | None]:
     """Value, gradient and (optionally) Hessian-vector product of ``M`` input columns, as matrix products.
 
@@ -433,16 +436,10 @@ def casadi_value_oracle(
     :param s: inputs ``(n_in, M)``
     :param theta: weights ``(n_params,)``, the MPC order (:meth:`ValueNet.mpc_parameters`)
     :param direction: directions ``q (n_in, M)`` for the Hessian-vector products, or None
-    :param blas: kernel of the dense products, one of ``BLAS_BACKENDS`` (assumed available, see
-        :func:`available_blas`)
     :return: ``V (1, M)``, ``G = dV/ds (n_in, M)``, ``HQ = d^2V/ds^2 q (n_in, M)`` or None
     """
     inv_scale = ca.DM(1.0 / spec.scale)
     m = s.shape[1]
-
-    def mtimes(a: ca.MX, b: ca.MX) -> ca.MX:
-        return ca.mtimes(a, b) if blas == "reference" else ca.mtimes(a, b, blas)
-
     layers = _unpack(spec, theta)
     hvp = direction is not None
     x = (s - ca.repmat(ca.DM(spec.offset), 1, m)) * ca.repmat(inv_scale, 1, m)
@@ -451,18 +448,18 @@ def casadi_value_oracle(
     d1s, curv_dots = [], []
     for w_t, b, p_t in layers[:-1]:
         # One product for the primal and the tangent columns (and the passthrough's).
-        a, a_dot = _affine(mtimes, w_t, b, p_t, h, h_dot, x, x_dot, m)
+        a, a_dot = _affine(_dense_mtimes, w_t, b, p_t, h, h_dot, x, x_dot, m)
         h, d1 = _act_derivs(spec, a)
         d1s.append(d1)
         if hvp:
             h_dot = d1 * a_dot
             curv_dots.append(_act_second(spec, h, d1, h_dot))  # act''(a) a_dot, for the backward tangent
     w_out_t, b_out, p_out_t = layers[-1]
-    y, y_dot = _affine(mtimes, w_out_t, b_out, p_out_t, h, h_dot, x, x_dot, m)
+    y, y_dot = _affine(_dense_mtimes, w_out_t, b_out, p_out_t, h, h_dot, x, x_dot, m)
     kappa = spec.envelope
-    grad_y, grad_y_dot = _backward(spec, layers, d1s, curv_dots if hvp else None, m, mtimes)
+    grad_y, grad_y_dot = _backward(spec, layers, d1s, curv_dots if hvp else None, m, _dense_mtimes)
     if spec.goal_peak:  # an affine change: the Hessian terms are unchanged
-        y, grad_y = _goal_peak(spec, layers, y, grad_y, x, mtimes)
+        y, grad_y = _goal_peak(spec, layers, y, grad_y, x, _dense_mtimes)
     if kappa > 0:
         y = y - spec.sign * 0.5 * kappa * ca.sum1(x * x)
         grad_y = grad_y - spec.sign * kappa * x
@@ -522,9 +519,7 @@ def _repeat_columns(a: ca.MX, times: int) -> ca.MX:
     return ca.reshape(ca.repmat(a, times, 1), a.shape[0], times * a.shape[1])
 
 
-def casadi_value_hessian(
-    spec: ValueSpec, s: ca.MX, theta: ca.MX, blas: str = "reference"
-) -> tuple[ca.MX, ca.MX, ca.MX]:
+def casadi_value_hessian(spec: ValueSpec, s: ca.MX, theta: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
     """Value, gradient and the exact input Hessian of ``M`` input columns, as matrix products.
 
     For a network whose layers are ``a_i = W_i h_(i-1) + P_i s~ + b_i``, ``h_i = act(a_i)``, the Hessian of its
@@ -536,18 +531,13 @@ def casadi_value_hessian(
     :param spec: the architecture
     :param s: inputs ``(n_in, M)``
     :param theta: weights ``(n_params,)``, the MPC order (:meth:`ValueNet.mpc_parameters`)
-    :param blas: kernel of the dense products (see :func:`casadi_value_oracle`)
     :return: ``V (1, M)``, ``G = dV/ds (n_in, M)``, ``HS (n_in, n_in M)``: block ``j`` is the Hessian at point ``j``
     """
     n, m = spec.n_in, s.shape[1]
-
-    def mtimes(a: ca.MX, b: ca.MX) -> ca.MX:
-        return ca.mtimes(a, b) if blas == "reference" else ca.mtimes(a, b, blas)
-
     layers = _unpack(spec, theta)
     inv_scale = ca.DM(1.0 / spec.scale)
     x = (s - ca.repmat(ca.DM(spec.offset), 1, m)) * ca.repmat(inv_scale, 1, m)
-    y, pre, d1s, jacs = _forward_jacobians(spec, layers, x, mtimes)
+    y, pre, d1s, jacs = _forward_jacobians(spec, layers, x, _dense_mtimes)
     kappa = spec.envelope
     # Backward: delta_i = dz/dh_i, the gradient, and the Hessian terms.
     w_out_t, _, p_out_t = layers[-1]
@@ -564,11 +554,11 @@ def casadi_value_hessian(
         delta_pre = delta * d1
         w_t, _, p_t = layers[i]
         if p_t is not None:
-            grad_y = grad_y + mtimes(p_t, delta_pre)
-        delta = mtimes(w_t, delta_pre)
+            grad_y = grad_y + _dense_mtimes(p_t, delta_pre)
+        delta = _dense_mtimes(w_t, delta_pre)
     grad_y = grad_y + delta  # the first layer's W_0^T delta_0 is w.r.t. the scaled input
     if spec.goal_peak:  # an affine change: the Hessian terms are unchanged
-        y, grad_y = _goal_peak(spec, layers, y, grad_y, x, mtimes)
+        y, grad_y = _goal_peak(spec, layers, y, grad_y, x, _dense_mtimes)
     if kappa > 0:
         y = y - spec.sign * 0.5 * kappa * ca.sum1(x * x)
         grad_y = grad_y - spec.sign * kappa * x

@@ -65,7 +65,7 @@ ALGO_DEFAULTS: dict[str, Any] = {"replay_buffer_kwargs": MIRROR}
 """DVMPC arguments of every run unless ``--algo`` overrides them: the paper's mirror augmentation with the UGV maps
 (``--algo mirror=False replay_buffer_kwargs={}`` switches it off)."""
 SOLVER_KEYS: tuple[str, ...] = (
-    "horizon", "qp_solver", "qp_options", "sqp_iterations", "cold_start_iterations", "mu", "rk4_substeps",
+    "horizon", "qp_solver", "qp_options", "sqp_iterations", "cold_start_iterations", "mu",
     "warm_start_tolerance", "input_weight", "input_damping",
 )  # fmt: skip
 """MPC settings that are not the value's: the same-solver Naive control runs with the learned controller's. Besides
@@ -165,7 +165,7 @@ def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
         "seed": seed,
         "wall_s": wall,
         "env_steps": model.num_timesteps,
-        "updates": model._n_updates,
+        "updates": model.n_updates,
         "train_failures": int(model.policy.solver.n_failures),
         "curve": curve.points,
         "evals": evals,

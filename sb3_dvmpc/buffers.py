@@ -68,8 +68,8 @@ class SymmetricNStepReplayBuffer(NStepReplayBuffer):
     :param mirror_obs: Symmetry map of observations ``(B, obs_dim) -> (B, obs_dim)``: callable or ``"module:function"``.
         ``None`` disables augmentation.
     :param mirror_action: Symmetry map of (normalised) actions ``(B, act_dim) -> (B, act_dim)``; ``None`` keeps the
-        actions as they are (the value critic does not read them).
-    :param augment: Set to ``False`` to keep the maps but switch augmentation off.
+        actions as they are (the value critic does not read them). ``DVMPC(mirror=False)`` builds the buffer without
+        maps, which is how augmentation is switched off.
     """
 
     def __init__(
@@ -77,14 +77,12 @@ class SymmetricNStepReplayBuffer(NStepReplayBuffer):
         *args: Any,
         mirror_obs: ArrayMap | str | None = None,
         mirror_action: ArrayMap | str | None = None,
-        augment: bool = True,
         **kwargs: Any,
     ) -> None:
         super().__init__(*args, **kwargs)
         # The specs are kept as given (strings pickle anywhere); the resolved callables are looked up lazily.
         self.mirror_obs = mirror_obs
         self.mirror_action = mirror_action
-        self.augment = bool(augment)
         self._check_maps()
 
     def _check_maps(self) -> None:
@@ -108,7 +106,7 @@ class SymmetricNStepReplayBuffer(NStepReplayBuffer):
     @property
     def augmenting(self) -> bool:
         """Whether :meth:`sample` returns mirrored copies."""
-        return self.augment and self.mirror_obs is not None
+        return self.mirror_obs is not None
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> ReplayBufferSamples:
         samples = super()._get_samples(batch_inds, env)

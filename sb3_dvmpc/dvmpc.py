@@ -66,22 +66,22 @@ class DVMPC(OffPolicyAlgorithm):
     :param gradient_steps: How many gradient steps after each rollout (see ``train_freq``); ``-1`` does as many
         gradient steps as env steps were taken.
     :param n_steps: Number of rewards in each bootstrapped target (the paper's n); uses SB3's n-step replay
-    :param beta: Weight of the Jacobian penalty ``mean(||dV/ds||^2)`` (the paper's gradient regularisation). 0.1 was
-        the most reliable TDMPC setting of ``benchmarks/learning.py`` (1e-3 to 1e-2 left seeds below Naive MPC).
+    :param beta: Weight of the Jacobian penalty ``mean(||dV/ds||^2)`` (the paper's gradient regularisation): it keeps
+        the value's slopes, which the MPC follows, from growing where the targets are noisy
     :param weight_decay: Weight lambda of the explicit L2 term ``||theta||^2`` in the loss (the paper's lambda)
     :param value_prior_weight: Weight of an off-data pessimism term (not in the paper): ``B`` uniform points ``s_off``
         in the batch's bounding box of value inputs (see ``value_prior_margin``) are pulled towards the batch's
         lowest n-step target, ``mean((V(s_off) - min R_n)^2)``. Where replay data is dense the TD term outweighs
         them; off the data V falls towards the worst return, so that a DMPC actor, which plans on the value alone, is
-        not drawn to where the net merely extrapolates. 0 (the default) switches it off; ``benchmarks/learning.py``
-        measured 0.03 for DMPC (see the README) and a loss for TDMPC.
+        not drawn to where the net merely extrapolates. 0 (the default) switches it off: the default input-convex
+        value with its envelope already falls off the data by construction.
     :param value_prior_margin: How far the prior's box extends beyond the batch's inputs, as a fraction of their range
         in every input dimension, >= 0
     :param mirror: Augment the replay samples with the prediction model's symmetry maps (only used when
         ``replay_buffer_class`` is ``None``; no effect if the model has no ``mirror_obs``)
-    :param torch_threads: CPU threads torch may use during ``learn()`` (restored afterwards). The critic is tiny, and
-        thread synchronisation made its updates 10-100x slower with 2 threads on a loaded 2-core machine; ``None``
-        keeps torch's setting.
+    :param torch_threads: CPU threads torch may use during ``learn()`` (restored afterwards). The critic is tiny, so
+        a second thread adds synchronisation and no speed, and competes with the MPC and other processes for the
+        cores; ``None`` keeps torch's setting.
     :param action_noise: The action noise type (None by default), added to the MPC's action and clipped to the
         action space; cf. ``stable_baselines3.common.noise``
     :param replay_buffer_class: Replay buffer class to use. If ``None``, :class:`SymmetricNStepReplayBuffer`.
@@ -141,59 +141,46 @@ class DVMPC(OffPolicyAlgorithm):
         # for a second model, or written to RL Zoo's config.yml) stays as given.
         policy_kwargs = None if policy_kwargs is None else dict(policy_kwargs)
         super().__init__(
-            policy,
-            env,
-            learning_rate,
-            buffer_size,
-            learning_starts,
-            batch_size,
-            tau,
-            gamma,
-            train_freq,
-            gradient_steps,
-            action_noise,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            optimize_memory_usage=False,
-            n_steps=n_steps,
-            policy_kwargs=policy_kwargs,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
-            sde_support=False,
-            supported_action_spaces=(spaces.Box,),
-            support_multi_env=True,
-        )
-        checks = {
-            "gamma": 0.0 < gamma <= 1.0,
-            "tau": 0.0 < tau <= 1.0,
-            "n_steps": isinstance(n_steps, int) and n_steps >= 1,
-            "beta": beta >= 0.0,
-            "weight_decay": weight_decay >= 0.0,
-            "value_prior_weight": value_prior_weight >= 0.0,
-            "value_prior_margin": value_prior_margin >= 0.0,
-            "batch_size": isinstance(batch_size, int) and batch_size >= 1,
-            "learning_starts": isinstance(learning_starts, int) and learning_starts >= 0,
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ValueError(
-                    f"DVMPC {name}={locals()[name]!r} is invalid: gamma and tau in (0, 1], n_steps and batch_size "
-                    "ints >= 1, beta, weight_decay, value_prior_weight, value_prior_margin >= 0, learning_starts an "
-                    "int >= 0."
-                )
+            policy, env, learning_rate, buffer_size, learning_starts, batch_size, tau, gamma, train_freq, gradient_steps,
+            action_noise, replay_buffer_class=replay_buffer_class, replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=False, n_steps=n_steps, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log, verbose=verbose, device=device, seed=seed, sde_support=False,
+            supported_action_spaces=(spaces.Box,), support_multi_env=True,
+        )  # fmt: skip
+        self._check_arguments(locals())
         self.beta = float(beta)
         self.weight_decay = float(weight_decay)
         self.value_prior_weight = float(value_prior_weight)
         self.value_prior_margin = float(value_prior_margin)
         self.mirror = bool(mirror)
-        if torch_threads is not None and (not isinstance(torch_threads, int) or torch_threads < 1):
-            raise ValueError(f"DVMPC torch_threads={torch_threads!r} must be None or an int >= 1.")
         self.torch_threads = torch_threads
         if _init_setup_model:
             self._setup_model()
+
+    @staticmethod
+    def _check_arguments(args: dict[str, Any]) -> None:
+        """Refuse bad constructor arguments by name, before anything is built."""
+        gamma, tau, n_steps, batch_size = args["gamma"], args["tau"], args["n_steps"], args["batch_size"]
+        threads = args["torch_threads"]
+        checks = {
+            "gamma": 0.0 < gamma <= 1.0,
+            "tau": 0.0 < tau <= 1.0,
+            "n_steps": isinstance(n_steps, int) and n_steps >= 1,
+            "beta": args["beta"] >= 0.0,
+            "weight_decay": args["weight_decay"] >= 0.0,
+            "value_prior_weight": args["value_prior_weight"] >= 0.0,
+            "value_prior_margin": args["value_prior_margin"] >= 0.0,
+            "batch_size": isinstance(batch_size, int) and batch_size >= 1,
+            "learning_starts": isinstance(args["learning_starts"], int) and args["learning_starts"] >= 0,
+            "torch_threads": threads is None or (isinstance(threads, int) and threads >= 1),
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(
+                    f"DVMPC {name}={args[name]!r} is invalid: gamma and tau in (0, 1], n_steps and batch_size "
+                    "ints >= 1, beta, weight_decay, value_prior_weight, value_prior_margin >= 0, learning_starts an "
+                    "int >= 0, torch_threads None or an int >= 1."
+                )
 
     # ------------------------------------------------------------------ set-up
     def _setup_model(self) -> None:
@@ -214,9 +201,15 @@ class DVMPC(OffPolicyAlgorithm):
             # SB3 warns that n_steps is ignored with a given buffer class: DVMPC has passed it to the buffer itself.
             warnings.filterwarnings("ignore", message=r"`n_steps=.*` is ignored because a custom `replay_buffer_class`")
             super()._setup_model()
+        self._create_aliases()
         self._ep_sq_error: np.ndarray = np.zeros(self.n_envs)
         self._ep_steps: np.ndarray = np.zeros(self.n_envs, dtype=int)
         self._tracking_rmse_buffer: deque[float] = deque(maxlen=self._stats_window_size)
+
+    def _create_aliases(self) -> None:
+        # As SAC's actor/critic aliases: the critic and its target are the policy's modules, saved through the policy.
+        self.critic = self.policy.value_net
+        self.critic_target = self.policy.value_target
 
     def _complete_policy_kwargs(self) -> None:
         """Fill in the policy's prediction model (from the env), and the MPC's discount and mode unless given."""
@@ -309,6 +302,11 @@ class DVMPC(OffPolicyAlgorithm):
         super().dump_logs()
 
     # ------------------------------------------------------------------ critic training
+    @property
+    def n_updates(self) -> int:
+        """Critic gradient steps taken so far (logged as ``train/n_updates``)."""
+        return int(self._n_updates)
+
     def n_step_target(self, data: ReplayBufferSamples) -> th.Tensor:
         """The bootstrapped n-step return ``R_n (B,)`` of a batch (paper eq. 4), with the target critic.
 
@@ -421,14 +419,7 @@ class DVMPC(OffPolicyAlgorithm):
         if self.torch_threads is not None:
             th.set_num_threads(self.torch_threads)
         try:
-            return super().learn(
-                total_timesteps=total_timesteps,
-                callback=callback,
-                log_interval=log_interval,
-                tb_log_name=tb_log_name,
-                reset_num_timesteps=reset_num_timesteps,
-                progress_bar=progress_bar,
-            )
+            return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
         finally:
             th.set_num_threads(threads)
 
@@ -444,8 +435,9 @@ class DVMPC(OffPolicyAlgorithm):
         super().save(path, exclude=exclude, include=include)
 
     def _excluded_save_params(self) -> list[str]:
-        # Episode accumulators belong to the running envs, which are not saved either.
-        return [*super()._excluded_save_params(), "_ep_sq_error", "_ep_steps"]
+        # The aliases are saved in the policy's state dict; episode accumulators belong to the running envs, which are
+        # not saved either.
+        return [*super()._excluded_save_params(), "critic", "critic_target", "_ep_sq_error", "_ep_steps"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         # The policy's state dict holds the critic and its target; the MPC is rebuilt from policy_kwargs.

@@ -22,7 +22,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_dvmpc.mpc.interface import PredictionModel, check_prediction_model
-from sb3_dvmpc.mpc.settings import MODES, MpcSettings
+from sb3_dvmpc.mpc.settings import MpcSettings
 from sb3_dvmpc.mpc.sqp import MpcSolver
 from sb3_dvmpc.mpc.value import ValueNet, ValueSpec
 
@@ -31,6 +31,40 @@ DEFAULT_HORIZON: int = 5
 """The policy's MPC horizon unless ``horizon`` is given (at most the model's ``max_horizon``). It is shorter than
 :class:`~sb3_dvmpc.mpc.settings.MpcSettings`' 20, the classical controllers' default: with a value that is right off
 the data, the value carries what lies beyond the horizon, and five steps cost a quarter of twenty."""
+
+
+_POLICY_KEYWORDS: tuple[str, ...] = (
+    "mode", "net_arch", "activation", "value_output", "value_output_scale", "value_input_scale", "value_input_offset",
+    "value_goal_peak", "value_architecture", "value_envelope", "optimizer_class", "optimizer_kwargs",
+)  # fmt: skip
+
+
+def _check_arguments(
+    observation_space: spaces.Space, action_space: spaces.Space, model: PredictionModel | None, mpc_kwargs: dict[str, Any]
+) -> None:
+    """Refuse spaces, a model or MPC keywords that the policy cannot work with, naming what is allowed."""
+    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+        raise ValueError(f"MpcPolicy needs a flat Box observation space, got {observation_space}.")
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(f"MpcPolicy needs a Box action space, got {action_space}.")
+    if model is None:
+        raise ValueError(
+            "MpcPolicy needs a prediction model: pass policy_kwargs={'prediction_model': ...} or use an env with "
+            "a prediction_model() method."
+        )
+    check_prediction_model(model)
+    unknown = sorted(set(mpc_kwargs) - set(_MPC_FIELDS))
+    if unknown:
+        raise ValueError(
+            f"Unknown MpcPolicy keyword(s) {unknown}. Allowed: the policy's own {list(_POLICY_KEYWORDS)} and the "
+            f"MpcSettings fields {list(_MPC_FIELDS)}."
+        )
+
+
+def _floats_or_model(given: Any, model: PredictionModel, attribute: str) -> tuple[float, ...] | None:
+    """``given`` as floats, else the prediction model's optional ``attribute`` (a value-net hint), else ``None``."""
+    values = given if given is not None else getattr(model, attribute, None)
+    return None if values is None else tuple(float(v) for v in values)
 
 
 class MpcPolicy(BasePolicy):
@@ -104,61 +138,24 @@ class MpcPolicy(BasePolicy):
             optimizer_kwargs=optimizer_kwargs,
             squash_output=False,
         )
-        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
-            raise ValueError(f"MpcPolicy needs a flat Box observation space, got {observation_space}.")
-        if not isinstance(action_space, spaces.Box):
-            raise ValueError(f"MpcPolicy needs a Box action space, got {action_space}.")
-        if prediction_model is None:
-            raise ValueError(
-                "MpcPolicy needs a prediction model: pass policy_kwargs={'prediction_model': ...} or use an env with "
-                "a prediction_model() method."
-            )
-        check_prediction_model(prediction_model)
-        unknown = sorted(set(mpc_kwargs) - set(_MPC_FIELDS))
-        if unknown:
-            raise ValueError(
-                f"Unknown MpcPolicy keyword(s) {unknown}. Allowed: the policy's own (mode, net_arch, activation, "
-                f"value_output, value_output_scale, value_input_scale, value_input_offset, value_goal_peak, "
-                f"value_architecture, value_envelope, optimizer_class, "
-                f"optimizer_kwargs) and the "
-                f"MpcSettings fields {list(_MPC_FIELDS)}."
-            )
-        if mode not in MODES:
-            raise ValueError(f"mode={mode!r} is not allowed; allowed modes: {MODES}.")
+        _check_arguments(observation_space, action_space, prediction_model, mpc_kwargs)
         self.prediction_model = prediction_model
         # The learned value carries what lies beyond a short horizon (README, the horizon study).
         self.mpc_kwargs = {"horizon": min(DEFAULT_HORIZON, int(prediction_model.max_horizon)), **mpc_kwargs}
+        # MpcSettings validates the mode and the settings, MpcSolver the horizon against the model.
         self.settings = MpcSettings(**{**self.mpc_kwargs, "mode": mode})
-        self._check_horizon(self.settings)
         self.net_arch = tuple(int(w) for w in net_arch)
-        if activation is None:
-            activation = "softplus" if value_architecture == "icnn" else "tanh"
-        self.activation = activation
+        self.activation = activation if activation is not None else ("softplus" if value_architecture == "icnn" else "tanh")
         self.value_architecture = value_architecture
         self.value_envelope = float(value_envelope)
         self.value_output = value_output
         self.value_output_scale = float(value_output_scale)
-        if value_input_scale is None:
-            value_input_scale = getattr(prediction_model, "value_input_scale", None)
-        self.value_input_scale = None if value_input_scale is None else tuple(float(s) for s in value_input_scale)
-        if value_input_offset is None:
-            value_input_offset = getattr(prediction_model, "value_input_goal", None)
-        self.value_input_offset = None if value_input_offset is None else tuple(float(s) for s in value_input_offset)
+        self.value_input_scale = _floats_or_model(value_input_scale, prediction_model, "value_input_scale")
+        self.value_input_offset = _floats_or_model(value_input_offset, prediction_model, "value_input_goal")
         if value_goal_peak is None:
             value_goal_peak = value_architecture == "icnn" and hasattr(prediction_model, "value_input_goal")
         self.value_goal_peak = bool(value_goal_peak)
-        self.value_spec = ValueSpec(
-            n_in=int(prediction_model.n_value),
-            net_arch=self.net_arch,
-            activation=activation,
-            output=value_output,
-            input_scale=self.value_input_scale,
-            input_offset=self.value_input_offset,
-            goal_peak=self.value_goal_peak,
-            output_scale=self.value_output_scale,
-            architecture=value_architecture,
-            envelope=self.value_envelope,
-        )
+        self.value_spec = self._value_spec()
         self.value_net = ValueNet(self.value_spec)
         self.value_target = ValueNet(self.value_spec)
         self.value_target.load_state_dict(self.value_net.state_dict())
@@ -167,6 +164,20 @@ class MpcPolicy(BasePolicy):
         self.solver = MpcSolver(prediction_model, self.settings, self.value_spec)
         self.reset_mpc_stats()
         self.sync_mpc()
+
+    def _value_spec(self) -> ValueSpec:
+        return ValueSpec(
+            n_in=int(self.prediction_model.n_value),
+            net_arch=self.net_arch,
+            activation=self.activation,
+            output=self.value_output,
+            input_scale=self.value_input_scale,
+            input_offset=self.value_input_offset,
+            goal_peak=self.value_goal_peak,
+            output_scale=self.value_output_scale,
+            architecture=self.value_architecture,
+            envelope=self.value_envelope,
+        )
 
     # ------------------------------------------------------------------ actor mode and weights
     @property
@@ -192,11 +203,8 @@ class MpcPolicy(BasePolicy):
         if unknown:
             raise ValueError(f"Unknown MPC setting(s) {unknown}; allowed: {list(_MPC_FIELDS)}.")
         mode = changes.pop("mode", self.mode)
-        if mode not in MODES:
-            raise ValueError(f"mode={mode!r} is not allowed; allowed modes: {MODES}.")
         mpc_kwargs = {**self.mpc_kwargs, **changes}
         settings = MpcSettings(**{**mpc_kwargs, "mode": mode})
-        self._check_horizon(settings)
         self.solver = MpcSolver(self.prediction_model, settings, self.value_spec)
         self.mpc_kwargs, self.settings = mpc_kwargs, settings
         self.sync_mpc()
@@ -216,14 +224,6 @@ class MpcPolicy(BasePolicy):
             policy = type(self)(**params)
         policy.load_state_dict(self.state_dict())
         return policy
-
-    def _check_horizon(self, settings: MpcSettings) -> None:
-        max_horizon = self.prediction_model.max_horizon
-        if settings.horizon > max_horizon:
-            raise ValueError(
-                f"horizon={settings.horizon} exceeds the env's preview: the observation carries the reference for at "
-                f"most max_horizon={max_horizon} steps; allowed horizons: 1..{max_horizon}."
-            )
 
     def sync_mpc(self) -> None:
         """Pass the critic's current weights to the MPC (a parameter update, no CasADi rebuild).
@@ -327,21 +327,7 @@ class MpcPolicy(BasePolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.pop("normalize_images", None)  # no images here; not a constructor argument
-        data.update(
-            prediction_model=self.prediction_model,
-            mode=self.mode,
-            net_arch=self.net_arch,
-            activation=self.activation,
-            value_output=self.value_output,
-            value_output_scale=self.value_output_scale,
-            value_input_scale=self.value_input_scale,
-            value_input_offset=self.value_input_offset,
-            value_goal_peak=self.value_goal_peak,
-            value_architecture=self.value_architecture,
-            value_envelope=self.value_envelope,
-            optimizer_class=self.optimizer_class,
-            optimizer_kwargs=self.optimizer_kwargs,
-            lr_schedule=self._dummy_schedule,
-            **self.mpc_kwargs,
-        )
+        # Every policy keyword is an attribute of the same name (mode included: the current one).
+        data.update({name: getattr(self, name) for name in _POLICY_KEYWORDS})
+        data.update(prediction_model=self.prediction_model, lr_schedule=self._dummy_schedule, **self.mpc_kwargs)
         return data

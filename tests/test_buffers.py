@@ -112,12 +112,6 @@ def test_without_maps_equals_sb3_nstep_buffer():
         th.testing.assert_close(x, y)
 
 
-def test_augment_false_switches_off():
-    buffer = create_buffer(mirror_obs=mirror_obs, augment=False)
-    fill_buffer(buffer, 5)
-    assert buffer.sample(4).observations.shape == (4, OBS_DIM)
-
-
 def test_maps_from_import_strings_and_pickle_round_trip():
     buffer = create_buffer(mirror_obs="numpy:negative", mirror_action="numpy:negative")
     fill_buffer(buffer, 6)

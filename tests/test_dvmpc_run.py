@@ -30,7 +30,7 @@ def test_learn_runs_in_every_mode(mode):
     assert isinstance(model.policy, MpcPolicy) and model.policy.mode == mode
     model.learn(60)
     assert model.num_timesteps == 60
-    assert model._n_updates == 60 - FAST["learning_starts"]
+    assert model.n_updates == model._n_updates == 60 - FAST["learning_starts"]
     theta = model.policy.value_net.mpc_parameters()
     assert np.all(np.isfinite(theta))
     np.testing.assert_array_equal(np.asarray(model.policy.solver.value_parameters, dtype=np.float64).ravel(), theta)

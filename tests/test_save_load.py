@@ -61,6 +61,19 @@ def test_save_load_identical_predict_and_state(trained, tmp_path):
         th.testing.assert_close(opt_a["state"][key]["exp_avg"], opt_b["state"][key]["exp_avg"])
 
 
+def test_critic_aliases_are_the_policy_modules_and_are_not_pickled(trained, tmp_path):
+    """As SAC's ``actor``/``critic``: aliases of the policy's modules, saved once, in the policy's state dict."""
+    import zipfile
+
+    assert trained.critic is trained.policy.value_net and trained.critic_target is trained.policy.value_target
+    trained.save(tmp_path / "model.zip")
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        data = archive.read("data").decode()
+    assert '"critic"' not in data and '"critic_target"' not in data
+    loaded = DVMPC.load(tmp_path / "model.zip")
+    assert loaded.critic is loaded.policy.value_net and loaded.critic_target is loaded.policy.value_target
+
+
 def test_load_without_env_predicts(trained, tmp_path):
     trained.save(tmp_path / "model.zip")
     loaded = DVMPC.load(tmp_path / "model.zip")

@@ -4,8 +4,10 @@ This module is a thin bridge, not a second trainer. It
 
 * registers :class:`~sb3_dvmpc.DVMPC` as ``"dvmpc"`` in ``rl_zoo3``'s ``ALGOS`` and its Optuna sampler/converter in
   ``HYPERPARAMS_SAMPLER``/``HYPERPARAMS_CONVERTER`` (the pattern RL Zoo documents for SBX), so that ``-optimize`` works;
-* imports ``ugv_envs`` so that the ``UGV/...`` ids are registered (an id written ``module:Id`` imports ``module`` and
-  is passed on as ``Id``: RL Zoo checks ids against gymnasium's registry and names its folders after them);
+* imports the env packages that register the ids, before RL Zoo looks them up. They are named on the command line
+  (RL Zoo's ``--gym-packages``, or an id written ``module:Id``, which imports ``module`` and is passed on as ``Id``:
+  RL Zoo checks ids against gymnasium's registry and names its folders after them) or in the conf file's top-level
+  ``gym_packages:`` list (the given ``--conf-file``, else the packaged one of the algorithm), which RL Zoo ignores;
 * defaults ``--conf-file`` to the packaged ``zoo_configs/<algo>.yml`` when that file has an entry for the env (or a
   ``default:`` one); otherwise RL Zoo's own hyperparameter files apply;
 * makes ``-optimize`` (and ``--trial-id``) use a local Optuna journal file (``<log folder>/<algo>/<env>_optuna.log``)
@@ -48,13 +50,14 @@ COMMANDS: dict[str, str] = {
 }
 """Sub-commands and the RL Zoo module each one runs."""
 
-# The packages whose import registers the envs the configs name; importing them is the glue this module exists for.
-ENV_PACKAGES: tuple[str, ...] = ("ugv_envs",)
+CONFIG_PACKAGES_KEY = "gym_packages"
+"""Top-level key of a conf file listing the modules whose import registers the env ids of its entries."""
 
 _USAGE = f"""usage: dvmpc-zoo {{{",".join(COMMANDS)}}} [rl_zoo3 arguments]
 
-Runs RL Zoo's own scripts with DVMPC registered as --algo dvmpc, the UGV envs registered, and the packaged
-zoo_configs/<algo>.yml as the default --conf-file. `dvmpc-zoo <command> -h` lists that command's arguments.
+Runs RL Zoo's own scripts with DVMPC registered as --algo dvmpc, the env packages of --gym-packages, of `module:Id`
+ids and of the conf file's `gym_packages:` imported, and the packaged zoo_configs/<algo>.yml as the default
+--conf-file. `dvmpc-zoo <command> -h` lists that command's arguments.
 """
 
 
@@ -87,8 +90,8 @@ DVMPC_POLICY_KNOBS: tuple[str, ...] = ("horizon", "sqp_iterations")
 def sample_dvmpc_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
     """Optuna search space for DVMPC over the paper's knobs (RL Zoo's sampler signature).
 
-    The ranges bracket the packaged defaults (see ``zoo_configs/dvmpc.yml``) and the values a prototype measured
-    (``gamma`` 0.95-0.99 with 0.98 best; 1 vs 5 SQP iterations per step). The MPC mode, QP solver and the symmetry
+    The ranges bracket the packaged defaults (see ``zoo_configs/dvmpc.yml``): ``gamma`` from a 2 s to a 10 s horizon,
+    one (the real-time iteration) to five SQP iterations per step. The MPC mode, QP solver and the symmetry
     augmentation are the config entry's choices and are not tuned.
 
     :param trial: the Optuna trial
@@ -149,8 +152,25 @@ def register() -> None:
     HYPERPARAMS_CONVERTER["dvmpc"] = convert_dvmpc_params
 
 
-def _import_env_packages(extra: Sequence[str] = ()) -> None:
-    for name in (*ENV_PACKAGES, *extra):
+def _conf_file(argv: Sequence[str]) -> Path | None:
+    """The conf file RL Zoo will read: the given ``--conf-file``, else the algorithm's packaged one (if any)."""
+    given = _option_values(argv, ("-conf", "--conf-file"))
+    if given:
+        return Path(given[-1][2])
+    return config_path(_last_value(argv, ("--algo",), "ppo"))
+
+
+def _config_packages(path: Path | None) -> list[str]:
+    """The modules a YAML conf file names under :data:`CONFIG_PACKAGES_KEY` (a Python or missing file names none)."""
+    if path is None or path.suffix not in (".yml", ".yaml") or not path.is_file():
+        return []
+    packages = _yaml_entries(path).get(CONFIG_PACKAGES_KEY, [])
+    return [packages] if isinstance(packages, str) else list(packages)
+
+
+def _import_env_packages(argv: Sequence[str]) -> None:
+    """Import the env packages named by ``--gym-packages`` and by the conf file, so that their ids are registered."""
+    for name in (*_gym_packages(argv), *_config_packages(_conf_file(argv))):
         importlib.import_module(name)
 
 
@@ -194,9 +214,13 @@ def _normalize_env_args(argv: list[str], names: Sequence[str]) -> None:
         argv[value_index] = plain if argv[value_index] == value else f"{name}={plain}"
 
 
-def _config_has_entry(path: Path, env_id: str) -> bool:
+def _yaml_entries(path: Path) -> dict[str, Any]:
     with path.open() as f:
-        entries = yaml.safe_load(f) or {}
+        return yaml.safe_load(f) or {}
+
+
+def _config_has_entry(path: Path, env_id: str) -> bool:
+    entries = _yaml_entries(path)
     return env_id in entries or "default" in entries
 
 
@@ -205,7 +229,7 @@ def _prepare_train(argv: list[str]) -> list[str]:
     from huggingface_sb3 import EnvironmentName
 
     argv = list(argv)
-    _import_env_packages(_gym_packages(argv))
+    _import_env_packages(argv)
     env_names = ("--env",)
     _normalize_env_args(argv, env_names)
     # The defaults are RL Zoo's own.
@@ -260,7 +284,7 @@ def _entry_policy_kwargs(argv: list[str], env_id: str) -> dict[str, Any]:
     return dict(policy_kwargs)
 
 
-def _gym_packages(argv: list[str]) -> list[str]:
+def _gym_packages(argv: Sequence[str]) -> list[str]:
     """The modules named after ``--gym-packages`` (RL Zoo imports them too; the bridge needs them before it does)."""
     packages: list[str] = []
     for i, token in enumerate(argv):
@@ -284,7 +308,7 @@ def _render_modes(env_id: str) -> list[str]:
 def _prepare_replay(argv: list[str], command: str) -> list[str]:
     """Enjoy / record-video arguments with plain env ids; ``enjoy`` of an env without a window gets ``--no-render``."""
     argv = list(argv)
-    _import_env_packages(_gym_packages(argv))
+    _import_env_packages(argv)
     _normalize_env_args(argv, ("--env",))
     if command == "enjoy" and not _has_option(argv, ("--no-render",)):
         env_id = _last_value(argv, ("--env",), "CartPole-v1")

@@ -350,6 +350,26 @@ def test_train_defaults_conf_file_env_id_and_journal() -> None:
     assert "--conf-file" not in zoo._prepare_train(["--algo", "sac", "--env", "Pendulum-v1"])
 
 
+def test_env_packages_come_from_the_conf_file_or_the_command_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The bridge names no env package: it imports what ``gym_packages:`` in the conf file or ``--gym-packages`` lists."""
+    import gymnasium as gym
+
+    for name in ("conf_pkg", "cli_pkg"):
+        body = f"import gymnasium\ngymnasium.register('{name}/Pendulum-v0', 'gymnasium.envs.classic_control:PendulumEnv')\n"
+        (tmp_path / f"{name}_{tmp_path.name}.py").write_text(body)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    conf = tmp_path / "sac.yml"
+    conf.write_text(f"gym_packages: [conf_pkg_{tmp_path.name}]\nconf_pkg/Pendulum-v0:\n  n_timesteps: 10\n")
+    assert "conf_pkg/Pendulum-v0" not in gym.registry
+    zoo._prepare_train(["--algo", "sac", "--env", "conf_pkg/Pendulum-v0", "-conf", str(conf)])
+    assert "conf_pkg/Pendulum-v0" in gym.registry
+    cli = ["--algo", "sac", "--env", "cli_pkg/Pendulum-v0", "--gym-packages", f"cli_pkg_{tmp_path.name}"]
+    zoo._prepare_replay(cli, "enjoy")
+    assert "cli_pkg/Pendulum-v0" in gym.registry
+    # The packaged configs name the UGV package, so their ids need no flag.
+    assert zoo._config_packages(zoo.config_path("dvmpc")) == ["ugv_envs"]
+
+
 def test_unknown_command_is_refused() -> None:
     with pytest.raises(SystemExit, match="unknown command 'fly'.*train, enjoy, record-video"):
         zoo.main(["fly"])

@@ -8,6 +8,10 @@
 # policy_kwargs is a string that RL Zoo evaluates (as in its own files), so each run gets a fresh dict; the Python
 # comments inside it are part of that string. replay_buffer_kwargs is read as it stands.
 
+# The module whose import registers the env ids below; dvmpc-zoo imports it (RL Zoo ignores this key).
+gym_packages: [ugv_envs]
+
+
 # Dense reward -(x_e^2 + y_e^2), TDMPC roll-outs: the paper's main setting (Sections 3, 4.2-4.4; Appendix A).
 UGV/PathTracking-v0:
   n_timesteps: 3000            # env steps; the paper's real robot converged with about 3,000 samples
@@ -16,10 +20,10 @@ UGV/PathTracking-v0:
   n_steps: 10                  # n of the n-step target R^(n) (paper eq. 4), from SB3's NStepReplayBuffer
   batch_size: 128              # minibatch M before mirror augmentation (the augmented batch has 2 M samples)
   train_freq: 1                # Z: train the critic every Z env steps (Algorithm 1, "if mod(t, Z) = 0")
-  gradient_steps: 1            # critic updates per training (the paper: ~10,000 over ~3,000 samples; 3 here scored 0.01 vs 0.26)
+  gradient_steps: 1            # critic updates per training (the paper: about 10,000 over about 3,000 samples)
   tau: 0.005                   # Polyak coefficient of the target critic: theta' <- (1 - tau) theta' + tau theta
   learning_rate: 1.0e-3        # Adam step size of the critic
-  beta: 0.1                    # weight of the Jacobian penalty beta * mean(||dV/ds||^2) (Section 3.1); 0.1 measured best for TDMPC
+  beta: 0.1                    # weight of the Jacobian penalty beta * mean(||dV/ds||^2) (Section 3.1)
   weight_decay: 1.0e-5         # lambda of the L2 term lambda * ||theta||^2 in the critic's loss
   learning_starts: 100         # env steps (driven by the MPC, never random) before the first critic update
   buffer_size: 20000           # replay capacity in transitions: the whole run fits

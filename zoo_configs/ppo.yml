@@ -4,6 +4,10 @@
 # 10 epochs, learning rate 1e-3, clip 0.2, gSDE with sde_sample_freq 4), and its use of `normalize` for the
 # continuous-control tasks (BipedalWalker-v3, the PyBullet tasks). gamma is 0.98 as for the other algorithms here, so
 # the returns compare. PPO is on-policy, so it gets 4x the off-policy budget: 200k steps are 800 episodes of 250.
+
+# The module whose import registers the env ids below; dvmpc-zoo imports it (RL Zoo ignores this key).
+gym_packages: [ugv_envs]
+
 UGV/PathTracking-v0:
   normalize: true
   n_envs: 4

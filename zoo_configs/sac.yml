@@ -5,6 +5,10 @@
 # PyBullet tasks: gamma 0.98, tau 0.02, train_freq = gradient_steps = 8), with the budget cut to these short tasks.
 # An episode is 250 steps (25 s at dt = 0.1 s), so 50k steps are 200 episodes; the buffer keeps all of them.
 # gamma 0.98 (a 5 s horizon) is also DVMPC's value, so the returns compare.
+
+# The module whose import registers the env ids below; dvmpc-zoo imports it (RL Zoo ignores this key).
+gym_packages: [ugv_envs]
+
 UGV/PathTracking-v0:
   n_timesteps: 50000
   policy: MlpPolicy

@@ -4,6 +4,10 @@
 # learning rate 1e-3, Gaussian action noise of std 0.1, train_freq = gradient_steps = 1, net_arch [400, 300]), with
 # the budget cut to these short tasks: an episode is 250 steps, 50k steps are 200 episodes, the buffer keeps all of
 # them and learning starts after 1000 steps (4 episodes) instead of 10000.
+
+# The module whose import registers the env ids below; dvmpc-zoo imports it (RL Zoo ignores this key).
+gym_packages: [ugv_envs]
+
 UGV/PathTracking-v0:
   n_timesteps: 50000
   policy: MlpPolicy

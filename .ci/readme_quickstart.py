@@ -5,6 +5,8 @@ import sys
 from pathlib import Path
 
 text = Path(sys.argv[1]).read_text()
+if "\n## Quickstart" not in text:
+    sys.exit(f"{sys.argv[1]}: no '## Quickstart' section")
 section = text.split("\n## Quickstart", 1)[1]
 block = re.search(r"```python\n(.*?)```", section, re.S)
 if block is None:

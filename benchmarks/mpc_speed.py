@@ -36,11 +36,9 @@ Run: ``python benchmarks/mpc_speed.py [--quick]``; writes ``benchmarks/results/m
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -478,22 +476,7 @@ def summary_of(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return summary
 
 
-def silence_native_stdout() -> None:
-    """Send what C libraries print to fd 1 to /dev/null, keeping Python's ``print`` on the terminal.
-
-    qpOASES prints its licence banner each time a solver is built (whatever its ``printLevel``) and ipopt its own;
-    the table is what this benchmark is for.
-    """
-    sys.stdout.flush()
-    terminal = os.dup(1)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)
-    os.close(devnull)
-    sys.stdout = io.TextIOWrapper(os.fdopen(terminal, "wb"), line_buffering=True)
-
-
 def main() -> None:
-    silence_native_stdout()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps and no qpoases at N=40 (a smoke run)")
     args = parser.parse_args()

@@ -458,6 +458,13 @@ def test_cold_plan_rolls_x0_out_with_zero_input() -> None:
         solver.cold_plan(x0[:3])
 
 
+def test_building_a_qpoases_controller_prints_nothing(capsys: pytest.CaptureFixture[str]) -> None:
+    # qpOASES prints its licence banner through CasADi's stream on every build unless the build silences it.
+    solver = MpcSolver(DoubleIntegrator(), MpcSettings(mode="expert", horizon=5, qp_solver="qpoases"))
+    assert solver.step(np.array([1.0, 0.0])).success
+    assert capsys.readouterr().out == ""
+
+
 def test_horizon_beyond_the_preview_is_refused() -> None:
     with pytest.raises(ValueError, match="1..20"):
         MpcSolver(UGVPredictionModel(preview_steps=20), MpcSettings(mode="expert", horizon=25))

@@ -7,6 +7,8 @@ here is bound for the object's lifetime, so it is written in place (``np.copyto`
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -74,6 +76,7 @@ class StepFunction:
         self.x0, self.ref, self.theta = (np.zeros(fn.nnz_in(i)) for i in range(1, 4))
         self.outs = {name: np.zeros(fn.nnz_out(name)) for name in fn.name_out()}
         self._buf, self._eval = bind(fn, (self.w, self.x0, self.ref, self.theta), list(self.outs.values()))
+        self._called = False
         self.w_next, self.cost, self.violation = self.outs["w_next"], self.outs["cost"], self.outs["violation"]
         self.x_tail, self.finite = self.outs["x_tail"], self.outs["finite"]
         self.action: np.ndarray | None = self.outs.get("action")
@@ -102,7 +105,14 @@ class StepFunction:
     def iterate(self) -> str:
         """One SQP iteration in place (``w <- w + dw``); returns ``"solved"`` or the failure."""
         try:
-            self._eval()
+            if self._called:
+                self._eval()
+            else:
+                # qpOASES prints its licence banner (through CasADi's stream, i.e. Python's stdout) when the first
+                # call creates its solver, whatever its printLevel; every rebuilt controller would repeat it.
+                self._called = True
+                with contextlib.redirect_stdout(io.StringIO()):
+                    self._eval()
         except RuntimeError:
             return "qp_failed"  # error_on_fail: the plugin reported a failure (e.g. infeasible)
         if self._buf.ret() != 0:

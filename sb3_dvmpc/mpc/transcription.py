@@ -19,6 +19,8 @@ with the box bounds of ``model.bounds()`` on every stage.
 
 from __future__ import annotations
 
+import contextlib
+import io
 from dataclasses import dataclass
 from typing import Any
 
@@ -300,7 +302,10 @@ def build_step_function(model: PredictionModel, settings: MpcSettings, value_spe
     data = build_qp_data_function(model, settings, value_spec, eliminate_x0=True)
     w, x0, ref, theta = (ca.MX.sym(data.name_in(i), data.sparsity_in(i)) for i in range(4))
     hess, grad, a_qp, gaps, lbx, ubx, cost = data(w, x0, ref, theta)
-    qp = ca.conic("qp", settings.qp_solver, {"h": hess.sparsity(), "a": a_qp.sparsity()}, qp_options(model, settings))
+    # qpOASES prints its licence banner through CasADi's stream (Python's stdout) here, and again when the first
+    # call creates its solver (StepFunction.iterate), whatever its printLevel.
+    with contextlib.redirect_stdout(io.StringIO()):
+        qp = ca.conic("qp", settings.qp_solver, {"h": hess.sparsity(), "a": a_qp.sparsity()}, qp_options(model, settings))
     sol = qp(h=hess, g=grad, a=a_qp, lba=-gaps, uba=-gaps, lbx=lbx, ubx=ubx)
     dw = sol["x"]
     violation = ca.mmax(

@@ -282,6 +282,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--steps", type=int, default=None, help="env steps of training (preset's if omitted)")
     parser.add_argument("--tau", type=float, default=None, help="training tau (preset's if omitted)")
+    parser.add_argument("--eval-taus", type=float, nargs="+", default=None, help="evaluation taus (preset's if omitted)")
     parser.add_argument("--train-mode", default=None, help="actor of the training roll-outs (preset's if omitted)")
     parser.add_argument("--algo", nargs="*", help="DVMPC constructor knobs, key=value")
     parser.add_argument("--policy", nargs="*", help="policy_kwargs (MPC settings, value net), key=value")
@@ -301,6 +302,7 @@ def main(argv: list[str] | None = None) -> None:
     cfg.update(
         steps=args.steps or cfg["steps"],
         tau=args.tau if args.tau is not None else cfg["tau"],
+        eval_taus=args.eval_taus or cfg["eval_taus"],
         seeds=args.seeds,
         algo={**ALGO_DEFAULTS, **cfg.get("algo", {}), **parse_knobs(args.algo)},
         policy={**cfg.get("policy", {}), **parse_knobs(args.policy)},

@@ -28,8 +28,9 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from sb3_dvmpc.mpc import MpcSettings, MpcSolver
+from sb3_dvmpc.evaluation import run_episode
 from ugv_envs.prediction import UGVPredictionModel
+from ugv_experiments.evaluation import baseline_policy
 
 PATHS = ("straight", "curves", "tight_turn", "figure_eight")
 TAUS = (0.0, 0.2, 0.6, 0.8)
@@ -47,34 +48,25 @@ class _WeightedModel(UGVPredictionModel):
         return self._weights
 
 
-def run_episode(path: str, tau: float, mode: str, model: UGVPredictionModel | None = None, seed: int = 0) -> dict:
+def episode_metrics(path: str, tau: float, mode: str, model: UGVPredictionModel | None = None, seed: int = 0) -> dict:
     """One episode of ``mode`` on ``path`` with turn lag ``tau``; returns its metrics."""
     env = gym.make("ugv_envs:UGV/PathTracking-v0", path=path, turn_time_constant=tau)
     model = model if model is not None else env.unwrapped.prediction_model()
-    solver = MpcSolver(model, MpcSettings(mode=mode))
-    obs, _ = env.reset(seed=seed)
-    errors, times, efforts, ret, terminated, steps = [], [], [], 0.0, False, 0
-    u_max = model.bounds()[3]
-    done = False
-    while not done:
-        result = solver.step(obs, episode_start=steps == 0)
-        times.append(result.solve_time)
-        efforts.append(result.u_plan[0] / u_max)
-        obs, reward, terminated, truncated, info = env.step(result.action)
-        ret += float(reward)
-        errors.append(info["tracking_error"])
-        steps += 1
-        done = terminated or truncated
+    # The classical controller at MpcSettings' defaults (N = 20), on this (possibly re-weighted) model.
+    policy = baseline_policy(mode, "dense", tau, prediction_model=model)
+    run = run_episode(policy, env, seed=seed, info_keys=("tracking_error",), record_plans=True)
     env.close()
+    errors = run.infos["tracking_error"]
+    efforts = run.u_plans[:, 0] / model.bounds()[3]  # (T, nu): the first planned input over its bound
     return {
         "rms_error": float(np.sqrt(np.mean(np.square(errors)))),
         "max_error": float(np.max(errors)),
         "effort": float(np.sqrt(np.mean(np.square(efforts)))),
-        "return": ret,
-        "terminated": bool(terminated),
-        "steps": steps,
-        "failures": solver.n_failures,
-        "median_step_ms": float(np.median(times) * 1e3),
+        "return": run.episode_return,
+        "terminated": run.terminated,
+        "steps": run.length,
+        "failures": run.mpc_failures,
+        "median_step_ms": float(np.median([r.solve_time for r in run.mpc_steps]) * 1e3),
     }
 
 
@@ -86,7 +78,7 @@ def tune() -> dict:
     for q_pos, q_psi, q_vel, r in itertools.product(*grid.values()):
         q = np.array([q_pos, q_pos, q_psi, q_vel, q_vel])
         model = _WeightedModel(base, q, np.array([r, r]), q)
-        per_path = {p: run_episode(p, 0.0, "expert", model) for p in PATHS}
+        per_path = {p: episode_metrics(p, 0.0, "expert", model) for p in PATHS}
         score = float(np.mean([m["rms_error"] for m in per_path.values()]))
         effort = float(np.mean([m["effort"] for m in per_path.values()]))
         rows.append(
@@ -147,7 +139,7 @@ def main() -> None:
     for mode in ("naive", "expert"):
         for path in PATHS:
             for tau in TAUS:
-                m = run_episode(path, tau, mode)
+                m = episode_metrics(path, tau, mode)
                 table.append({"mode": mode, "path": path, "tau": tau, **m})
                 print(
                     f"{mode:7s} {path:13s} {tau:4.1f} {m['rms_error']:8.4f} {m['max_error']:7.3f} {m['return']:9.2f} "
@@ -161,7 +153,7 @@ def main() -> None:
         proto = []
         for path in PATHS:
             for tau in TAUS:
-                m = run_episode(path, tau, "expert", model)
+                m = episode_metrics(path, tau, "expert", model)
                 proto.append({"mode": "expert (prototype weights)", "path": path, "tau": tau, **m})
                 print(
                     f"{'expert*':7s} {path:13s} {tau:4.1f} {m['rms_error']:8.4f} {m['max_error']:7.3f} {m['return']:9.2f} "

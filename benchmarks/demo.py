@@ -18,16 +18,12 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import matplotlib
 import numpy as np
-import torch as th
-from evaluation import ENV_IDS, EVAL_PATHS, EvalEpisode, baseline_policy, episode_scores, evaluate
 
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.policies import DEFAULT_HORIZON
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (after choosing the file-only backend)
+from ugv_experiments.evaluation import ENV_IDS, EVAL_PATHS, EvalEpisode, baseline_policy, episode_scores, evaluate
+from ugv_experiments.plotting import plot_lateral, plot_paths, plot_value
 
 CONTROLLERS: dict[str, dict[str, Any]] = {
     "naive": {"mode": "naive"},
@@ -40,89 +36,6 @@ CONTROLLERS: dict[str, dict[str, Any]] = {
 """Evaluated controllers: the two baselines at their defaults (N = 20), Naive with the learned controllers' horizon
 (the same-settings control), and the learned value in the paper's two actors at the policy's defaults (DMPC also with
 the reward kept as a stage cost)."""
-COLORS = {
-    "naive": "tab:red",
-    "naive (N=5)": "tab:pink",
-    "expert": "tab:green",
-    "tdmpc": "tab:blue",
-    "dmpc": "tab:purple",
-    "dmpc+reward": "tab:orange",
-}
-
-
-def control_point(pose: np.ndarray, l: float) -> np.ndarray:  # noqa: E741
-    return pose[:, :2] + l * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], axis=1)
-
-
-def plot_paths(results: dict[str, list[dict]], l: float, out: Path) -> None:  # noqa: E741
-    fig, axes = plt.subplots(1, len(EVAL_PATHS), figsize=(5 * len(EVAL_PATHS), 4.8))
-    for ax, (i, path) in zip(axes, enumerate(EVAL_PATHS), strict=True):
-        ref = results["naive"][i]["reference_pose"]
-        ax.plot(ref[:, 0], ref[:, 1], "k--", lw=2, label="reference")
-        for name, res in results.items():
-            p = control_point(res[i]["pose"], l)
-            ax.plot(p[:, 0], p[:, 1], color=COLORS[name], lw=1.2, label=name)
-        ax.plot(*ref[0, :2], "o", color="tab:green")
-        ax.plot(*ref[-1, :2], "o", color="tab:red")
-        ax.set_title(path)
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("x [m]")
-    axes[0].set_ylabel("y [m]")
-    axes[0].legend(fontsize=8)
-    fig.suptitle("Driven paths of the control point (tau = 0.6 s)")
-    fig.tight_layout()
-    fig.savefig(out / "paths.png", dpi=110)
-    plt.close(fig)
-
-
-def plot_lateral(results: dict[str, list[dict]], out: Path) -> None:
-    fig, axes = plt.subplots(len(EVAL_PATHS), 1, figsize=(9, 2.6 * len(EVAL_PATHS)), sharex=False)
-    for ax, (i, path) in zip(axes, enumerate(EVAL_PATHS), strict=True):
-        for name, res in results.items():
-            ax.plot(res[i]["progress"], res[i]["y_e"], color=COLORS[name], lw=1.1, label=name)
-        ax.axhline(0.0, color="k", lw=0.6)
-        ax.set_title(path)
-        ax.set_ylabel("y_e [m]")
-    axes[-1].set_xlabel("progress along the path [m]")
-    axes[0].legend(fontsize=8, ncol=len(results))
-    fig.tight_layout()
-    fig.savefig(out / "lateral_error.png", dpi=110)
-    plt.close(fig)
-
-
-def plot_value(model: DVMPC, out: Path) -> None:
-    """V over (x_e, y_e) at psi_e = 0, v = v_ref, omega = 0 (the paper's Figure 3), and over (x_e, v) at y_e = psi_e =
-    omega = 0, where the along-path ridge lies (the value input is [x_e, y_e, psi_e, v, omega])."""
-    xs = np.linspace(-1.0, 1.0, 81)
-    X, Y = np.meshgrid(xs, xs)
-    s = np.stack([X, Y, np.zeros_like(X), np.full_like(X, 0.5), np.zeros_like(X)], axis=-1)
-    vs = np.linspace(-0.5, 1.0, 61)
-    XV, VV = np.meshgrid(xs, vs)
-    s_v = np.stack([XV, np.zeros_like(XV), np.zeros_like(XV), VV, np.zeros_like(XV)], axis=-1)
-    with th.no_grad():
-        V = model.policy.value_net(th.as_tensor(s, dtype=th.float32)).numpy()
-        V_v = model.policy.value_net(th.as_tensor(s_v, dtype=th.float32)).numpy()
-    fig = plt.figure(figsize=(16, 4.6))
-    ax = fig.add_subplot(1, 3, 1, projection="3d")
-    ax.plot_surface(X, Y, V, cmap="viridis", linewidth=0)
-    ax.set_xlabel("x_e [m]")
-    ax.set_ylabel("y_e [m]")
-    ax.set_zlabel("V")
-    ax.set_title("psi_e = 0, v = 0.5 m/s, omega = 0")
-    for k, (A, B, C, ylabel) in enumerate(((X, Y, V, "y_e [m]"), (XV, VV, V_v, "v [m/s]"))):
-        axk = fig.add_subplot(1, 3, k + 2)
-        cs = axk.contourf(A, B, C, levels=20, cmap="viridis")
-        fig.colorbar(cs, ax=axk)
-        i_max = np.unravel_index(np.argmax(C), C.shape)
-        axk.plot(A[i_max], B[i_max], "r+", ms=12, mew=2, label="maximum")
-        axk.set_xlabel("x_e [m]")
-        axk.set_ylabel(ylabel)
-        axk.legend(fontsize=8, loc="lower right")
-    fig.axes[-2].set_title("y_e = psi_e = omega = 0")
-    fig.suptitle("Learned value V(x_e, y_e, psi_e, v, omega)")
-    fig.tight_layout()
-    fig.savefig(out / "value_surface.png", dpi=110)
-    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -165,9 +78,9 @@ def main(argv: list[str] | None = None) -> None:
     print("\nscore = (R - R_naive) / (R_expert - R_naive), averaged over the paths (0: Naive, 1: Expert)")
 
     l = model.policy.prediction_model.params.l  # noqa: E741
-    plot_paths(results, l, args.out)
-    plot_lateral(results, args.out)
-    plot_value(model, args.out)
+    plot_paths(results, l, args.out / "paths.png", title=f"Driven paths of the control point (tau = {args.tau:g} s)")
+    plot_lateral(results, args.out / "lateral_error.png")
+    plot_value(model, args.out / "value_surface.png")
     print(f"Pictures and the model in {args.out}/; learning curves: tensorboard --logdir {args.logdir}")
 
 

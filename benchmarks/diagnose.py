@@ -27,16 +27,14 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import matplotlib
 import numpy as np
 import torch as th
-from demo import control_point, plot_value
-from evaluation import BOX, ENV_IDS, EVAL_PATHS
 
 from sb3_dvmpc import DVMPC
+from ugv_experiments.evaluation import BOX, ENV_IDS, EVAL_PATHS, EvalEpisode, drive
+from ugv_experiments.plotting import control_point, plot_value, pyplot
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (after choosing the file-only backend)
+plt = pyplot()
 
 
 def to_map(plan: np.ndarray, ref_pose: np.ndarray, l: float) -> np.ndarray:  # noqa: E741
@@ -48,21 +46,17 @@ def to_map(plan: np.ndarray, ref_pose: np.ndarray, l: float) -> np.ndarray:  # n
     return np.stack([ref_pose[0] + c * px - s * py, ref_pose[1] + s * px + c * py], axis=1)
 
 
-def drive(model: DVMPC, reward: str, path: str, tau: float) -> dict[str, Any]:
-    """One fixed-start episode with the model's actor, keeping every plan."""
-    env = gym.make(ENV_IDS[reward], path=path, start="fixed", turn_time_constant=tau)
-    obs, info = env.reset()
-    solver = model.policy.solver
-    poses, refs, plans, y_e, done, k = [info["pose"]], [info["reference_pose"]], [], [info["y_e"]], False, 0
-    while not done:
-        result = solver.step(obs, episode_start=k == 0)
-        plans.append(result.x_plan.copy())
-        obs, _, terminated, truncated, info = env.step(np.clip(result.action, -1, 1))
-        poses.append(info["pose"])
-        refs.append(info["reference_pose"])
-        y_e.append(info["y_e"])
-        done, k = terminated or truncated, k + 1
-    return {"pose": np.array(poses), "ref": np.array(refs), "plans": plans, "y_e": np.array(y_e), "terminated": terminated}
+def drive_with_plans(model: DVMPC, reward: str, path: str, tau: float) -> dict[str, Any]:
+    """One fixed-start episode with the model's actor, keeping every plan (the traces start at the reset)."""
+    keys = ("pose", "reference_pose", "y_e", "x_e", "tracking_error")
+    run = drive(model, EvalEpisode(path), reward, tau, keys, record_plans=True)
+    return {
+        "pose": run.trace("pose", with_reset=True),
+        "ref": run.trace("reference_pose", with_reset=True),
+        "plans": [r.x_plan for r in run.mpc_steps],
+        "y_e": run.trace("y_e", with_reset=True),
+        "terminated": run.terminated,
+    }
 
 
 def plot_predictions(run: dict[str, Any], l: float, every: int, out: Path, title: str) -> None:  # noqa: E741
@@ -129,16 +123,9 @@ def plot_compare(paths: list[Path], reward: str, path: str, tau: float, mode: st
     for model_path in paths:
         model = DVMPC.load(model_path)
         policy = model.policy.clone(mode) if mode else model.policy
-        env = gym.make(ENV_IDS[reward], path=path, start="fixed", turn_time_constant=tau)
-        obs, info = env.reset()
-        y_e, x_e, total, done, k = [info["y_e"]], [info["x_e"]], 0.0, False, 0
-        while not done:
-            action, _ = policy.predict(obs, episode_start=np.array([k == 0]))
-            obs, r, terminated, truncated, info = env.step(action)
-            y_e.append(info["y_e"])
-            x_e.append(info["x_e"])
-            total, done, k = total + float(r), terminated or truncated, k + 1
-        label = f"{model_path.stem} (R = {total:.1f})"
+        run = drive(policy, EvalEpisode(path), reward, tau)
+        y_e, x_e = run.trace("y_e", with_reset=True), run.trace("x_e", with_reset=True)
+        label = f"{model_path.stem} (R = {run.episode_return:.1f})"
         axes[0].plot(y_e, label=label)
         axes[1].plot(x_e, label=label)
         with th.no_grad():
@@ -176,8 +163,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.mode:
         model.policy.mode = args.mode
     l = model.policy.prediction_model.params.l  # noqa: E741
-    plot_value(model, args.out)
-    run = drive(model, args.reward, args.path, args.tau)
+    plot_value(model, args.out / "value_surface.png")
+    run = drive_with_plans(model, args.reward, args.path, args.tau)
     title = f"{args.model.name}: {model.policy.mode} on {args.path}, tau {args.tau}, terminated={run['terminated']}"
     plot_predictions(run, l, args.every, args.out, title)
     inside = np.mean(np.abs(run["y_e"]) <= BOX)

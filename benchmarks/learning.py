@@ -1,7 +1,7 @@
 """Learning benchmark: does DVMPC learn to track? (targets 1-4, over several seeds).
 
 Trains DVMPC on ``path="random"`` for each seed, then evaluates the learned value in the requested actor modes on the
-evaluation set of ``benchmarks/evaluation.py`` (three paths, fixed and seeded spread starts), next to Naive and
+evaluation set of ``ugv_experiments.evaluation`` (three paths, fixed and seeded spread starts), next to Naive and
 Expert MPC driven on the same episodes. Prints the score ``(R - R_naive) / (R_expert - R_naive)``, the return per
 episode, terminations, wall time and env steps as mean and spread over the seeds, and merges the run into
 ``benchmarks/results/learning.json`` under its ``--tag``.
@@ -36,12 +36,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from evaluation import ENV_IDS, EVAL_PATHS, baseline_policy, episode_scores, eval_episodes, evaluate
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import NormalActionNoise
 
 from sb3_dvmpc import DVMPC
+from sb3_dvmpc.evaluation import CurveCallback
 from sb3_dvmpc.policies import DEFAULT_HORIZON
+from ugv_experiments.evaluation import ENV_IDS, EVAL_PATHS, baseline_policy, episode_scores, eval_episodes, evaluate
 
 RESULTS = Path(__file__).resolve().parent / "results" / "learning.json"
 
@@ -88,33 +88,18 @@ def parse_knobs(items: list[str] | None) -> dict[str, Any]:
     return out
 
 
-class CurveCallback(BaseCallback):
-    """Scores the current value every ``every`` env steps with one controller on the fixed starts (its time is not
-    counted as training time), and saves the model there when the run has a ``save_dir``."""
+def curve_callback(cfg: dict[str, Any], seed: int = 0) -> CurveCallback:
+    """Scores the current value every ``curve_every`` env steps with the first controller on the fixed starts (its
+    time is not counted as training time), and saves the model there when the run has a ``save_dir``."""
 
-    def __init__(self, every: int, cfg: dict[str, Any], controller: dict[str, Any], seed: int = 0) -> None:
-        super().__init__()
-        self.every, self.cfg, self.controller, self.seed = every, cfg, controller, seed
-        self.points: list[dict[str, Any]] = []
-        self.eval_time = 0.0
-        self._next = every
+    def point(model: DVMPC) -> dict[str, Any]:
+        policy = eval_copy(model, cfg["controllers"][0], cfg["eval"])
+        res = evaluate(policy, eval_episodes(0), cfg["reward"], cfg["tau"])
+        if cfg.get("save_dir"):  # the model at every curve point too, for benchmarks/diagnose.py --compare
+            model.save(Path(cfg["save_dir"]) / f"{cfg['tag']}_seed{seed}_{model.num_timesteps}.zip")
+        return {"returns": [r["return"] for r in res]}
 
-    def _on_step(self) -> bool:
-        if self.every > 0 and self.num_timesteps >= self._next:
-            self._next += self.every
-            t0 = time.perf_counter()
-            # Building the copy initialises a network from torch's global generator: fork it (and numpy's, which the
-            # replay buffer samples from) so that a curve point leaves the training run exactly as it was.
-            np_state = np.random.get_state()
-            with th.random.fork_rng():
-                policy = eval_copy(self.model, self.controller, self.cfg["eval"])
-                res = evaluate(policy, eval_episodes(0), self.cfg["reward"], self.cfg["tau"])
-            np.random.set_state(np_state)
-            self.points.append({"steps": self.num_timesteps, "returns": [r["return"] for r in res]})
-            if self.cfg.get("save_dir"):  # the model at every curve point too, for benchmarks/diagnose.py --compare
-                self.model.save(Path(self.cfg["save_dir"]) / f"{self.cfg['tag']}_seed{self.seed}_{self.num_timesteps}.zip")
-            self.eval_time += time.perf_counter() - t0
-        return True
+    return CurveCallback(cfg["curve_every"], point)
 
 
 def controller_settings(controller: dict[str, Any], overrides: dict[str, Any]) -> tuple[str, dict[str, Any]]:
@@ -140,7 +125,7 @@ def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
         n_act = env.action_space.shape[0]
         algo["action_noise"] = NormalActionNoise(np.zeros(n_act), noise_std * np.ones(n_act))
     model = DVMPC("MpcPolicy", env, seed=seed, policy_kwargs=policy_kwargs, **algo)
-    curve = CurveCallback(cfg["curve_every"], cfg, cfg["controllers"][0], seed)
+    curve = curve_callback(cfg, seed)
     episodes = eval_episodes(cfg["n_spread"])
     untrained = {}
     if cfg["untrained"]:

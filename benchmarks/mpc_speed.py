@@ -48,6 +48,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from sb3_dvmpc.evaluation import run_episode
 from sb3_dvmpc.mpc import CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec
 from sb3_dvmpc.mpc.settings import MODES, VALUE_MODES
 from ugv_envs.prediction import UGVPredictionModel
@@ -94,25 +95,18 @@ def fitted_value(
         return _FITTED[design]
     gamma = MpcSettings().gamma
     env = gym.make("ugv_envs:UGV/PathTracking-v0", path="random", turn_time_constant=0.0, preview_steps=20)
-    expert = MpcSolver(env.unwrapped.prediction_model(), MpcSettings(mode="expert"))
+    expert = SolveAgent(solve_function(MpcSolver(env.unwrapped.prediction_model(), MpcSettings(mode="expert"))))
     inputs, targets = [], []
     for episode in range(episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        states, rewards, terminated = [], [], False
-        for k in range(steps):
-            states.append(model.value_input_from_obs(obs))
-            obs, reward, terminated, truncated, _ = env.step(expert.step(obs, episode_start=k == 0).action)
-            rewards.append(float(reward))
-            if terminated or truncated:
-                break
-        returns = np.zeros(len(rewards))
+        run = run_episode(expert, env, seed=seed + episode, max_steps=steps)
+        returns = np.zeros(run.length)
         acc = 0.0
-        for k in range(len(rewards) - 1, -1, -1):
-            acc = rewards[k] + gamma * acc
+        for k in range(run.length - 1, -1, -1):
+            acc = run.rewards[k] + gamma * acc
             returns[k] = acc
         # Without a termination the last 50 returns miss more than gamma^50 = 36% of their tail: drop them.
-        keep = len(rewards) if terminated else max(len(rewards) - 50, 0)
-        inputs += states[:keep]
+        keep = run.length if run.terminated else max(run.length - 50, 0)
+        inputs += list(model.value_input_from_obs(run.observations[:keep]))
         targets += returns[:keep].tolist()
     torch.manual_seed(seed)
     threads = torch.get_num_threads()
@@ -151,26 +145,54 @@ def _env(n: int) -> gym.Env:
     return gym.make("ugv_envs:UGV/PathTracking-v0", path="curves", turn_time_constant=0.0, preview_steps=max(n, 20))
 
 
+SAMPLE_KEYS: tuple[str, ...] = ("wall", "cpu", "iters", "errors", "failures", "warm")
+"""What a row's closed loops collect per step."""
+
+
+class SolveAgent:
+    """A function ``solve(obs, episode_start) -> (action, iterations, success, warm_started)`` as an agent of the
+    episode runner (SB3's ``predict``); with ``samples``, every call is timed (wall clock and the calling thread's CPU
+    time) and its iterations, failure and warm start are appended to them."""
+
+    def __init__(self, solve: Any, samples: dict[str, list] | None = None) -> None:
+        self.solve, self.samples = solve, samples
+
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, Any]:
+        start = episode_start is not None and bool(episode_start[0])
+        t0, c0 = time.perf_counter(), time.thread_time()
+        action, iterations, success, warm = self.solve(observation[0], start)
+        if self.samples is not None:
+            self.samples["cpu"].append(time.thread_time() - c0)
+            self.samples["wall"].append(time.perf_counter() - t0)
+            self.samples["iters"].append(iterations)
+            self.samples["failures"].append(not success)
+            self.samples["warm"].append(warm)
+        return np.asarray(action)[None], state
+
+
+def solve_function(solver: MpcSolver) -> Any:
+    """An RTI solver's step as ``solve(obs, episode_start) -> (action, iterations, success, warm_started)``."""
+
+    def solve(obs: np.ndarray, start: bool) -> tuple[np.ndarray, int, bool, bool]:
+        r = solver.step(obs, episode_start=start)
+        return r.action, r.iterations, r.success, r.warm_started
+
+    return solve
+
+
 def closed_loop(solve: Any, n: int, steps: int, samples: dict[str, list] | None = None) -> dict[str, list]:
     """Run ``solve(obs, episode_start) -> (action, iterations, success, warm_started)`` for ``steps`` steps from the
-    same start; time every call and append the samples to ``samples`` (a new dict if None)."""
-    samples = samples if samples is not None else {k: [] for k in ("wall", "cpu", "iters", "errors", "failures", "warm")}
-    env = _env(n)
-    obs, _ = env.reset(seed=0)
-    start = True
-    for _ in range(steps):
-        t0, c0 = time.perf_counter(), time.thread_time()
-        action, iterations, success, warm = solve(obs, start)
-        samples["cpu"].append(time.thread_time() - c0)
-        samples["wall"].append(time.perf_counter() - t0)
-        samples["iters"].append(iterations)
-        samples["failures"].append(not success)
-        samples["warm"].append(warm)
-        obs, _, terminated, truncated, info = env.step(action)
-        samples["errors"].append(info["tracking_error"])
-        start = terminated or truncated
-        if start:
-            obs, _ = env.reset()
+    same start (restarting episodes that end early); time every call and append the samples to ``samples`` (a new
+    dict if None)."""
+    samples = samples if samples is not None else {k: [] for k in SAMPLE_KEYS}
+    env, agent = _env(n), SolveAgent(solve, samples)
+    remaining, seed = steps, 0
+    while remaining > 0:
+        run = run_episode(agent, env, seed=seed, max_steps=remaining, info_keys=("tracking_error",))
+        samples["errors"] += run.infos["tracking_error"].tolist()
+        remaining, seed = remaining - run.length, None  # a restart continues the env's generator
     return samples
 
 
@@ -216,11 +238,7 @@ def rti_solver(
     )
     solver = MpcSolver(model, settings, spec)
     solver.set_value_parameters(theta)
-
-    def solve(obs: np.ndarray, start: bool) -> tuple[np.ndarray, int, bool, bool]:
-        r = solver.step(obs, episode_start=start)
-        return r.action, r.iterations, r.success, r.warm_started
-
+    solve = solve_function(solver)
     solve(_env(n).reset(seed=0)[0], True)  # build outside the timing
     label = f"{qp_solver} (u-reg {input_weight:g})" if input_weight > 0 else qp_solver
     label = f"{label} (damp {input_damping:g})" if input_damping > 0 else label

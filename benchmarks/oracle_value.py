@@ -10,7 +10,7 @@ It separates the value's formulation from its learning. For each seed:
    returns (Adam, MSE plus the package's weight decay, no bootstrapping, no RL noise), 80% of the episodes for
    fitting and 20% held out for the fit error.
 3. The fitted value goes into the MPC as TDMPC and DMPC at every horizon in ``--horizons``, next to Naive and Expert
-   at the same horizon, on the evaluation set of ``benchmarks/evaluation.py`` (three paths, fixed and seeded spread
+   at the same horizon, on the evaluation set of ``ugv_experiments.evaluation`` (three paths, fixed and seeded spread
    starts, tau 0.6).
 
 Scores are ``(R - R_naive) / (R_expert - R_naive)``: against the default Naive and Expert (N = 20), and against
@@ -36,9 +36,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from evaluation import ENV_IDS, baseline_policy, episode_scores, eval_episodes, evaluate
 
 from sb3_dvmpc import DVMPC, MpcPolicy
+from sb3_dvmpc.evaluation import run_episode
+from ugv_experiments.evaluation import ENV_IDS, baseline_policy, episode_scores, eval_episodes, evaluate
 
 RESULTS = Path(__file__).resolve().parent / "results" / "oracle_value.json"
 
@@ -74,14 +75,8 @@ def collect(seed: int, episodes: int, gamma: float, cut: float, tau: float) -> d
     keep_last = math.ceil(math.log(cut) / math.log(gamma)) if gamma < 1 else 0
     obs_all, ret_all, ep_all = [], [], []
     for ep in range(episodes):
-        obs, _ = env.reset(seed=100_000 * (seed + 1) + ep)
-        observations, rewards, done, terminated, k = [], [], False, False, 0
-        while not done:
-            action, _ = expert.predict(obs, episode_start=np.array([k == 0]))
-            observations.append(obs)
-            obs, r, terminated, truncated, _ = env.step(action)
-            rewards.append(float(r))
-            done, k = terminated or truncated, k + 1
+        run = run_episode(expert, env, seed=100_000 * (seed + 1) + ep)
+        observations, rewards, terminated = run.observations, run.rewards, run.terminated
         returns = np.zeros(len(rewards))
         acc = 0.0
         for t in range(len(rewards) - 1, -1, -1):

@@ -1,0 +1,112 @@
+"""Reproduce the paper's UGV experiments: ``python -m ugv_experiments <experiment> [--seeds K] [--quick] [--out DIR]``.
+
+Experiments (each writes ``DIR/<experiment>/<experiment>.json``, its PNGs and ``<experiment>.md``):
+
+* ``mismatch``: return and lateral RMSE against tau (the paper's Figure 2), :mod:`ugv_experiments.mismatch`;
+* ``training``: return against env steps and wall-clock seconds, dense and sparse, with the value surfaces (Figure
+  3), :mod:`ugv_experiments.training`;
+* ``paths``: cumulative reward and lateral error along the paths (Figures 4 and 5), :mod:`ugv_experiments.paths`;
+* ``sample-efficiency``: DVMPC against SAC, TD3 and PPO in env steps and wall time,
+  :mod:`ugv_experiments.sample_efficiency`;
+* ``all``: every one of them, then ``DIR/summary.md``, ``summary.json`` and ``summary.png``.
+
+The training runs they need come first, one process per seed on ``--workers`` cores, and are stored in ``DIR/runs/``
+(reused by the next command with the same settings, so that an interrupted reproduction resumes). ``--quick`` runs
+the same protocol at a tiny budget (one seed, a few hundred steps, 5 s episodes), a smoke test of the whole pipeline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ugv_experiments import mismatch, paths, plotting, sample_efficiency, training
+from ugv_experiments.config import Config, make_config
+from ugv_experiments.report import jsonable, table
+from ugv_experiments.runs import train_runs
+
+EXPERIMENTS: dict[str, Any] = {
+    "mismatch": mismatch,
+    "training": training,
+    "paths": paths,
+    "sample-efficiency": sample_efficiency,
+}
+"""Every experiment module: ``NAME``, ``RUNS`` (the training runs it needs), ``run(out, cfg)`` and ``markdown``."""
+
+
+def summary_rows(results: dict[str, dict[str, Any]], train_tau: float) -> list[list[str]]:
+    """One row per controller: score and lateral RMSE at the training tau, where it first failed under mismatch, and
+    the env steps it needed to reach Expert's return."""
+    ctrl = results["mismatch"]["controllers"]
+    learners = results["sample-efficiency"]["learners"]
+    rows = []
+    for name, c in ctrl.items():
+        at = c["per_tau"][str(train_tau)]
+        failed = [c["first_off_track_tau"], c["first_loop_tau"]]
+        first = min((t for t in failed if t is not None), default=None)
+        reach = learners.get(name, {}).get("reach", {}).get("Expert")
+        hits = [r["steps"] for r in reach or [] if r is not None]
+        to_expert = "-" if reach is None else (f"{np.median(hits):,.0f}" if hits else "not reached")
+        rows.append([name, f"{np.mean(at['score']):.2f}", f"{np.mean(at['lateral_rmse']):.3f}",
+                     "never" if first is None else f"{first:g}", to_expert])  # fmt: skip
+    return rows
+
+
+def write_summary(out: Path, cfg: Config, results: dict[str, dict[str, Any]], walls: dict[str, float]) -> str:
+    """``summary.md`` (the headline table, then every experiment's tables), ``summary.json`` and ``summary.png``."""
+    header = [
+        "controller",
+        f"score at tau = {cfg.train_tau}",
+        f"lateral RMSE at tau = {cfg.train_tau} [m]",
+        "first leaves the track or loops at tau",
+        "env steps to Expert's return (median)",
+    ]
+    rows = summary_rows(results, cfg.train_tau)
+    parts = [f"# UGV experiments{' (quick)' if cfg.quick else ''}", "", table(header, rows), ""]
+    parts += [f"wall time: {', '.join(f'{k} {v:.0f} s' for k, v in walls.items())}", ""]
+    for name, module in EXPERIMENTS.items():
+        parts += [f"## {name}", "", module.markdown(results[name]), ""]
+    text = "\n".join(parts)
+    (out / "summary.md").write_text(text)
+    (out / "summary.json").write_text(json.dumps(jsonable({"header": header, "rows": rows, "wall_s": walls}), indent=1))
+    plotting.plot_summary(header, rows, out / "summary.png")
+    return text
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m ugv_experiments", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    parser.add_argument("experiment", choices=[*EXPERIMENTS, "all"])
+    parser.add_argument("--seeds", type=int, default=None, help="seeds of every run (default: 5 DVMPC, 3 model-free)")
+    parser.add_argument("--quick", action="store_true", help="a tiny budget: one seed, a few hundred steps")
+    parser.add_argument("--out", type=Path, default=Path("experiments_out"), help="output folder")
+    parser.add_argument("--workers", type=int, default=None, help="processes (default: 2, or the cores if fewer)")
+    args = parser.parse_args(argv)
+    cfg = make_config(args.quick, args.seeds, args.workers)
+    names = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    walls: dict[str, float] = {}
+    t0 = time.perf_counter()
+    runs = list(dict.fromkeys(run for name in names for run in EXPERIMENTS[name].RUNS))
+    train_runs(args.out, cfg, runs)
+    walls["training runs"] = time.perf_counter() - t0
+    print(f"training runs {', '.join(runs)}: {walls['training runs']:.0f} s", flush=True)
+    results = {}
+    for name in names:
+        t1 = time.perf_counter()
+        results[name] = EXPERIMENTS[name].run(args.out, cfg)
+        walls[name] = time.perf_counter() - t1
+        print(f"\n## {name} ({walls[name]:.0f} s)\n\n{EXPERIMENTS[name].markdown(results[name])}", flush=True)
+    if args.experiment == "all":
+        write_summary(args.out, cfg, results, walls)
+        print(f"\nsummary in {args.out / 'summary.md'}; total {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

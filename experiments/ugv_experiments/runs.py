@@ -1,0 +1,256 @@
+"""Training runs and the agents of the evaluated controllers.
+
+A run (:class:`~ugv_experiments.config.RunSpec`) trains one seed of DVMPC (the package's defaults, TDMPC roll-outs on
+the dense reward, DMPC roll-outs on the sparse one) or of a model-free baseline (SB3 built from the packaged RL Zoo
+config ``zoo_configs/<algo>.yml``), on random paths at the training tau, with a learning curve on the evaluation
+set. Every seed is stored under ``OUT/runs/`` (the model, and a JSON record with its curve and key), and a stored seed
+whose key matches is reused: an interrupted reproduction resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import PPO, SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
+
+from sb3_dvmpc import DVMPC
+from sb3_dvmpc.evaluation import CurveCallback
+from sb3_dvmpc.zoo import config_path
+from ugv_experiments.config import CONTROLLERS, Config, RunSpec
+from ugv_experiments.evaluation import ENV_IDS, EnvWrapper, baseline_policy, eval_episodes, evaluate
+
+MODEL_FREE_CLASSES: dict[str, type[BaseAlgorithm]] = {"sac": SAC, "td3": TD3, "ppo": PPO}
+STEP_COST: dict[str, float] = {"dvmpc": 7.0, "sac": 20.0, "td3": 20.0, "ppo": 1.0}
+"""Rough relative cost of one training env step (an MPC solve and a critic update; SAC's and TD3's updates of large
+networks; PPO's cheap rollouts), to start the longest runs first."""
+ZOO_ONLY_KEYS = ("n_timesteps", "n_envs", "normalize", "noise_type", "noise_std", "policy")
+"""Keys of a zoo config entry that RL Zoo consumes itself; every other key is a constructor argument."""
+
+
+@dataclass
+class Agent:
+    """An evaluated controller: what drives (anything with ``predict``) and what it needs around an env."""
+
+    predictor: Any
+    wrap_env: EnvWrapper | None = None
+
+
+# ------------------------------------------------------------------------------------------------ model-free, zoo
+def zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
+    """The packaged zoo config entry of ``algo`` for ``env_id`` (``"UGV/PathTracking-v0"``)."""
+    try:
+        import yaml
+    except ImportError as e:  # PyYAML comes with the [zoo] extra (RL Zoo)
+        raise ImportError("The model-free baselines read zoo_configs/*.yml: pip install 'sb3-dvmpc[zoo]'.") from e
+    path = config_path(algo)
+    if path is None:
+        raise FileNotFoundError(f"no packaged zoo_configs/{algo}.yml")
+    return dict(yaml.safe_load(path.read_text())[env_id])
+
+
+def _action_noise(entry: dict[str, Any], n_actions: int) -> Any:
+    kind, std = entry.get("noise_type"), entry.get("noise_std")
+    if kind is None:
+        return None
+    noises = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}
+    return noises[kind](mean=np.zeros(n_actions), sigma=std * np.ones(n_actions))
+
+
+def build_model_free(algo: str, reward: str, seed: int, env_kwargs: dict[str, Any], **overrides: Any) -> BaseAlgorithm:
+    """An SB3 model from the packaged zoo config, as RL Zoo builds it: ``n_envs`` monitored envs, ``VecNormalize``
+    (with the algorithm's gamma) when ``normalize``, the action noise, ``policy_kwargs`` evaluated from its string."""
+    env_id = ENV_IDS[reward]
+    entry = {**zoo_entry(algo, env_id.split(":")[1]), **overrides}
+    kwargs = {k: v for k, v in entry.items() if k not in ZOO_ONLY_KEYS}
+    if isinstance(kwargs.get("policy_kwargs"), str):  # RL Zoo evaluates it; the packaged ones are dict(...) literals
+        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"], {"__builtins__": {}, "dict": dict, "nn": th.nn})
+    env: VecEnv = make_vec_env(env_id, n_envs=entry.get("n_envs", 1), seed=seed, env_kwargs=env_kwargs)
+    normalize = entry.get("normalize", False)
+    if normalize:
+        options = eval(normalize, {"__builtins__": {}, "dict": dict}) if isinstance(normalize, str) else {}
+        env = VecNormalize(env, **{**(options if isinstance(options, dict) else {}), "gamma": kwargs["gamma"]})
+    noise = _action_noise(entry, env.action_space.shape[0])
+    if noise is not None:
+        kwargs["action_noise"] = noise
+    return MODEL_FREE_CLASSES[algo](entry["policy"], env, seed=seed, device="cpu", verbose=0, **kwargs)
+
+
+def normalized_env(statistics: bytes) -> EnvWrapper:
+    """Evaluation envs with a model's observation normalisation (``statistics``: its pickled ``VecNormalize``), frozen
+    and without reward scaling."""
+
+    def wrap(env: gym.Env) -> VecEnv:
+        vec_normalize: VecNormalize = pickle.loads(statistics)
+        vec_normalize.set_venv(DummyVecEnv([lambda: env]))
+        vec_normalize.training, vec_normalize.norm_reward = False, False
+        return vec_normalize
+
+    return wrap
+
+
+def _statistics(model: BaseAlgorithm) -> bytes | None:
+    vec_normalize = model.get_vec_normalize_env()
+    return None if vec_normalize is None else pickle.dumps(vec_normalize)
+
+
+# ------------------------------------------------------------------------------------------------ agents
+@cache
+def yardstick(mode: str, tau: float) -> Any:
+    """Naive or Expert MPC at its defaults (one per process: the policy keeps no state across episodes)."""
+    return baseline_policy(mode, "dense", tau)
+
+
+def agent_of(name: str, model: Any = None, statistics: bytes | None = None, tau: float = 0.6) -> Agent:
+    """The agent of controller ``name`` (:data:`~ugv_experiments.config.CONTROLLERS`) from a trained ``model``: DVMPC's
+    value in the controller's MPC mode (a copy, so that training is untouched), or the model-free model itself."""
+    controller = CONTROLLERS[name]
+    if controller.run is None:
+        return Agent(yardstick(controller.mode, tau))
+    if isinstance(model, DVMPC):
+        return Agent(model.policy.clone(controller.mode))
+    return Agent(model, normalized_env(statistics) if statistics is not None else None)
+
+
+def run_files(out: Path, run: str, seed: int) -> dict[str, Path]:
+    """The stored files of one seed of a run: its record, its model and the observation statistics."""
+    base = out / "runs" / f"{run}_seed{seed}"
+    return {"record": base.with_suffix(".json"), "model": base.with_suffix(".zip"), "statistics": base.with_suffix(".pkl")}
+
+
+def load_agent(out: Path, cfg: Config, name: str, seed: int) -> Agent:
+    """The agent of controller ``name`` from seed ``seed`` of its stored run (a yardstick needs no run)."""
+    run = CONTROLLERS[name].run
+    if run is None:
+        return agent_of(name, tau=cfg.train_tau)
+    files = run_files(out, run, seed)
+    algo = cfg.runs[run].algo
+    model_class = DVMPC if algo == "dvmpc" else MODEL_FREE_CLASSES[algo]
+    model = model_class.load(files["model"], device="cpu")
+    statistics = files["statistics"].read_bytes() if files["statistics"].exists() else None
+    return agent_of(name, model, statistics, cfg.train_tau)
+
+
+def yardstick_returns(cfg: Config, name: str, reward: str) -> list[float]:
+    """Naive's or Expert's returns on the evaluation set at the training tau (planning on the dense reward, also when
+    judged on the sparse one, which no gradient-based MPC could use)."""
+    th.set_num_threads(1)
+    agent = agent_of(name, tau=cfg.train_tau)
+    res = evaluate(agent.predictor, eval_episodes(cfg.n_spread), reward, cfg.train_tau, **cfg.env_kwargs)
+    return [r["return"] for r in res]
+
+
+def seeds_of(cfg: Config, name: str) -> int:
+    """Seeds of a controller: its run's, or one for a yardstick (deterministic, untrained)."""
+    run = CONTROLLERS[name].run
+    return 1 if run is None else cfg.runs[run].seeds
+
+
+# ------------------------------------------------------------------------------------------------ training
+def _make_model(cfg: Config, spec: RunSpec, seed: int) -> BaseAlgorithm:
+    hyperparams = dict(spec.hyperparams)
+    env_kwargs = {**cfg.env_kwargs, "path": "random", "turn_time_constant": cfg.train_tau}
+    if spec.algo != "dvmpc":
+        return build_model_free(spec.algo, spec.reward, seed, env_kwargs, **hyperparams)
+    return DVMPC("MpcPolicy", gym.make(ENV_IDS[spec.reward], **env_kwargs), seed=seed, **hyperparams)
+
+
+def curve_point(model: Any, spec: RunSpec, cfg: Config) -> dict[str, Any]:
+    """Every curve controller of the run on the evaluation set: its returns and terminations."""
+    point = {}
+    for name in spec.curve:
+        agent = agent_of(name, model, _statistics(model), cfg.train_tau)
+        res = evaluate(agent.predictor, eval_episodes(cfg.n_spread), spec.reward, cfg.train_tau, wrap_env=agent.wrap_env,
+                       **cfg.env_kwargs)  # fmt: skip
+        point[name] = {"returns": [r["return"] for r in res], "terminated": sum(r["terminated"] for r in res)}
+    return point
+
+
+def stored_run(out: Path, cfg: Config, run: str, seed: int) -> dict[str, Any] | None:
+    """The stored record of a run's seed if it was made with this configuration (else None: train it again)."""
+    path = run_files(out, run, seed)["record"]
+    if not path.exists():
+        return None
+    record = json.loads(path.read_text())
+    return record if record.get("key") == cfg.key(run) else None
+
+
+def curve_arrays(records: list[dict[str, Any]], controller: str) -> dict[str, Any]:
+    """A controller's curve over seeds: ``steps (P,)``, ``train_s (S, P)``, ``returns (S, P)`` (mean over the
+    evaluation set) and the episodes that left the track at every point ``(S, P)``."""
+    points = [r["curve"] for r in records]
+    return {
+        "steps": [p["steps"] for p in points[0]],
+        "train_s": [[p["train_s"] for p in seed] for seed in points],
+        "returns": [[float(np.mean(p[controller]["returns"])) for p in seed] for seed in points],
+        "terminated": [[p[controller]["terminated"] for p in seed] for seed in points],
+    }
+
+
+def records_of(out: Path, cfg: Config, run: str) -> list[dict[str, Any]]:
+    """The stored records of every seed of a trained run."""
+    records = [stored_run(out, cfg, run, seed) for seed in range(cfg.runs[run].seeds)]
+    missing = [seed for seed, r in enumerate(records) if r is None]
+    if missing:
+        raise FileNotFoundError(f"run {run!r} has no stored seeds {missing} under {out / 'runs'}; train it first.")
+    return records  # type: ignore[return-value]
+
+
+def train_run(out: Path, cfg: Config, run: str, seed: int) -> dict[str, Any]:
+    """Train one seed of a run (unless it is stored), store it, and return its record: the curve (env steps, training
+    wall seconds without the evaluations, the curve controllers' returns), the training time and env steps."""
+    stored = stored_run(out, cfg, run, seed)
+    if stored is not None:
+        return stored
+    th.set_num_threads(1)  # one process per seed, one core each
+    spec = cfg.runs[run]
+    model = _make_model(cfg, spec, seed)
+    curve = CurveCallback(spec.eval_every, lambda m: curve_point(m, spec, cfg), at_start=True, timed=True)
+    t0 = time.perf_counter()
+    model.learn(spec.steps, callback=curve)
+    train_s = time.perf_counter() - t0 - curve.eval_time
+    files = run_files(out, run, seed)
+    files["record"].parent.mkdir(parents=True, exist_ok=True)
+    model.save(files["model"])
+    statistics = _statistics(model)
+    if statistics is not None:
+        files["statistics"].write_bytes(statistics)
+    record = {"key": cfg.key(run), "run": run, "seed": seed, "train_s": train_s, "env_steps": int(model.num_timesteps),
+              "eval_s": curve.eval_time, "curve": curve.points}  # fmt: skip
+    files["record"].write_text(json.dumps(record, indent=1))  # written last: a record means a complete run
+    return record
+
+
+def parallel(cfg: Config, fn: Callable[..., Any], tasks: Sequence[tuple[Any, ...]]) -> list[Any]:
+    """``[fn(*task) for task in tasks]`` on ``cfg.workers`` processes (one task, e.g. one seed, per process at a time),
+    in the order of the tasks."""
+    if cfg.workers <= 1 or len(tasks) <= 1:
+        return [fn(*task) for task in tasks]
+    with ProcessPoolExecutor(max_workers=cfg.workers) as pool:
+        futures = [pool.submit(fn, *task) for task in tasks]
+        return [f.result() for f in futures]
+
+
+def train_runs(out: Path, cfg: Config, runs: Sequence[str]) -> dict[str, list[dict[str, Any]]]:
+    """Every seed of every run (the longest first, so that the cores stay busy), as ``run -> [record per seed]``."""
+    tasks = [(out, cfg, run, seed) for run in runs for seed in range(cfg.runs[run].seeds)]
+    tasks.sort(key=lambda t: -cfg.runs[t[2]].steps * STEP_COST[cfg.runs[t[2]].algo])
+    records = parallel(cfg, train_run, tasks)
+    out_records: dict[str, list[dict[str, Any]]] = {run: [] for run in runs}
+    for record in sorted(records, key=lambda r: (r["run"], r["seed"])):
+        out_records[record["run"]].append(record)
+    return out_records

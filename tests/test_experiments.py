@@ -1,0 +1,113 @@
+"""The UGV experiments (``ugv_experiments``): their pieces on hand-computed values, and the whole quick reproduction."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_dvmpc.evaluation import EpisodeRecord
+from ugv_experiments.config import TAUS, make_config
+from ugv_experiments.evaluation import episode_scores, episode_summary
+from ugv_experiments.mismatch import heading_wraps
+from ugv_experiments.runs import build_model_free
+from ugv_experiments.sample_efficiency import first_reach, thresholds
+
+EXPERIMENTS = ("mismatch", "training", "paths", "sample-efficiency")
+
+
+def test_heading_wraps_count_the_passes_through_pi() -> None:
+    assert heading_wraps(np.array([0.0, 1.0, 2.0, 3.0, 3.1])) == 0  # turning, but never facing backwards
+    assert heading_wraps(np.array([3.0, 3.1, -3.1, -3.0])) == 1
+    assert heading_wraps(np.array([3.1, -3.1, 3.1, 0.5])) == 2
+
+
+def test_levels_and_the_first_point_that_reaches_them() -> None:
+    assert thresholds(-4.0, -2.0) == {"Naive": -4.0, "half gap": -3.0, "Expert": -2.0}
+    steps, seconds, returns = [0, 10, 20], [0.0, 1.5, 3.0], [-3.0, -2.0, -1.0]
+    assert first_reach(steps, seconds, returns, -2.0) == {"steps": 10, "train_s": 1.5}
+    assert first_reach(steps, seconds, returns, -3.5) == {"steps": 0, "train_s": 0.0}
+    assert first_reach(steps, seconds, returns, 0.0) is None
+
+
+def test_episode_summary_and_score_by_hand() -> None:
+    infos = {"x_e": np.array([0.05, 0.2]), "y_e": np.array([0.05, -0.4]), "tracking_error": np.array([0.1, 0.5])}
+    record = EpisodeRecord(-1.5, 2, True, False, np.array([-1.0, -0.5]), np.zeros((2, 3)), np.zeros((2, 2)), infos)
+    s = episode_summary(record, "curves")
+    assert (s["return"], s["steps"], s["terminated"], s["failures"]) == (-1.5, 2, True, 0)
+    assert s["inside_box"] == 0.5 and s["final_abs_y_e"] == 0.4
+    assert s["lateral_rmse"] == pytest.approx(math.sqrt((0.05**2 + 0.4**2) / 2))
+    assert s["tracking_rmse"] == pytest.approx(math.sqrt((0.01 + 0.25) / 2))
+    scores = episode_scores([{"return": -2.0}, {"return": -1.0}], [{"return": -4.0}] * 2, [{"return": -2.0}] * 2)
+    np.testing.assert_allclose(scores, [1.0, 1.5])
+
+
+def test_the_full_protocol_is_the_issues() -> None:
+    cfg = make_config(workers=2)
+    assert cfg.taus == TAUS == (0.0, 0.2, 0.4, 0.6, 0.8, 1.0) and cfg.train_tau == 0.6 and cfg.n_spread == 2
+    runs = cfg.runs
+    assert [runs[r].seeds for r in ("dvmpc", "dvmpc_sparse", "sac", "td3", "ppo")] == [5, 5, 3, 3, 3]
+    assert runs["dvmpc"].eval_every == runs["dvmpc_sparse"].eval_every == 1_000
+    assert {runs[r].eval_every for r in ("sac", "td3", "ppo")} == {5_000}
+    assert runs["sac"].steps >= 100_000 and runs["td3"].steps >= 100_000 and runs["ppo"].steps >= 300_000
+    assert all(not r.hyperparams for r in runs.values())  # the packaged configs as they are
+
+
+def test_model_free_baselines_are_built_from_the_zoo_configs() -> None:
+    td3 = build_model_free("td3", "dense", 0, {"episode_duration": 5.0})
+    assert td3.gamma == 0.98 and td3.learning_starts == 1000 and td3.batch_size == 256
+    np.testing.assert_allclose(td3.action_noise._sigma, [0.1, 0.1])
+    assert td3.policy.net_arch == [400, 300]
+    ppo = build_model_free("ppo", "dense", 0, {"episode_duration": 5.0}, n_steps=64)
+    assert isinstance(ppo.get_env(), VecNormalize) and ppo.get_env().gamma == 0.98
+    assert ppo.n_envs == 4 and ppo.n_steps == 64 and ppo.use_sde
+
+
+def _quick(args: list[str], out: Path) -> subprocess.CompletedProcess[str]:
+    proc = subprocess.run(
+        [sys.executable, "-m", "ugv_experiments", *args, "--quick", "--out", str(out)],
+        capture_output=True, text=True, timeout=600, env={**os.environ, "MPLBACKEND": "Agg"},
+    )  # fmt: skip
+    assert proc.returncode == 0, f"{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
+    return proc
+
+
+def test_the_quick_reproduction_writes_every_experiment(tmp_path: Path) -> None:
+    _quick(["all"], tmp_path)
+    for name in EXPERIMENTS:
+        folder = tmp_path / name
+        assert (folder / f"{name}.json").is_file() and (folder / f"{name}.md").is_file(), name
+        assert list(folder.glob("*.png")), name
+    assert {"summary.md", "summary.json", "summary.png"} <= {p.name for p in tmp_path.iterdir()}
+
+    mismatch = json.loads((tmp_path / "mismatch" / "mismatch.json").read_text())
+    assert set(mismatch["controllers"]) == {"Naive", "Expert", "TDMPC", "DMPC", "sparse DMPC", "SAC"}
+    for name, c in mismatch["controllers"].items():
+        assert list(c["per_tau"]) == [str(t) for t in TAUS], name
+        assert all(math.isfinite(x) for row in c["per_tau"].values() for x in row["score"] + row["return"]), name
+    for tau in map(str, TAUS):  # the yardsticks score 0 and 1 by construction
+        assert mismatch["controllers"]["Naive"]["per_tau"][tau]["score"] == [0.0]
+        assert mismatch["controllers"]["Expert"]["per_tau"][tau]["score"] == [1.0]
+
+    paths = json.loads((tmp_path / "paths" / "paths.json").read_text())
+    best = max(paths["model_free_final_returns"], key=paths["model_free_final_returns"].get)
+    assert set(paths["controllers"]) == {"Naive", "Expert", "TDMPC", "DMPC", "sparse DMPC", best}
+    efficiency = json.loads((tmp_path / "sample-efficiency" / "sample-efficiency.json").read_text())
+    assert set(efficiency["learners"]) == {"TDMPC", "DMPC", "SAC", "TD3", "PPO"}
+    assert efficiency["thresholds"]["Naive"] < efficiency["thresholds"]["half gap"] < efficiency["thresholds"]["Expert"]
+    training = json.loads((tmp_path / "training" / "training.json").read_text())
+    assert [s["curve"]["steps"] for s in training["runs"].values()] == [[0, 150, 300]] * 2
+    summary = (tmp_path / "summary.md").read_text()
+    assert all(f"| {name} |" in summary for name in ("Naive", "Expert", "TDMPC", "DMPC", "sparse DMPC", "SAC"))
+
+    # A second command reuses the stored training runs (a full reproduction resumes the same way).
+    stored = {p: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*.json")}
+    _quick(["training"], tmp_path)
+    assert {p: p.stat().st_mtime_ns for p in stored} == stored

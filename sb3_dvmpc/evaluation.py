@@ -17,9 +17,8 @@ here with SB3's ``TimeLimit.truncated`` entry.
 
 from __future__ import annotations
 
-import contextlib
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,7 +30,6 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_dvmpc.mpc.result import MpcResult
-from sb3_dvmpc.mpc.sqp import MpcSolver
 from sb3_dvmpc.policies import MpcPolicy
 
 
@@ -96,32 +94,10 @@ class EpisodeRecord:
         return np.stack([r.u_plan for r in self.mpc_steps])
 
 
-def mpc_solver(agent: Any) -> MpcSolver | None:
-    """The MPC solver behind an agent: a :class:`~sb3_dvmpc.MpcPolicy`'s, or that of an algorithm's policy."""
+def mpc_policy(agent: Any) -> MpcPolicy | None:
+    """The MPC policy behind an agent: an :class:`~sb3_dvmpc.MpcPolicy` itself, or an algorithm's policy."""
     policy = getattr(agent, "policy", agent)
-    return policy.solver if isinstance(policy, MpcPolicy) else None
-
-
-@contextlib.contextmanager
-def _recorded_mpc_steps(solver: MpcSolver | None, record: bool) -> Iterator[list[MpcResult]]:
-    """Collect every ``solver.step`` result while the block runs. The policy's ``predict`` returns actions only (SB3's
-    protocol), so the solver's method is wrapped on this instance for the block and restored after it."""
-    results: list[MpcResult] = []
-    if solver is None or not record:
-        yield results
-        return
-    original = solver.step
-
-    def step(*args: Any, **kwargs: Any) -> MpcResult:
-        result = original(*args, **kwargs)
-        results.append(result)
-        return result
-
-    solver.step = step  # type: ignore[method-assign]
-    try:
-        yield results
-    finally:
-        del solver.step  # the class's method again
+    return policy if isinstance(policy, MpcPolicy) else None
 
 
 class _StepRecorder(gym.Wrapper):
@@ -149,9 +125,13 @@ def _vec_env(env: gym.Env | VecEnv, max_steps: int | None) -> tuple[VecEnv, _Ste
 class _Driver:
     """The agent as ``evaluate_policy`` sees it, and the per-step callback that builds the episode records."""
 
-    def __init__(self, agent: Any, venv: VecEnv, recorder: _StepRecorder | None, info_keys: Sequence[str]) -> None:
+    def __init__(
+        self, agent: Any, venv: VecEnv, recorder: _StepRecorder | None, info_keys: Sequence[str], record_plans: bool
+    ) -> None:
         self.agent, self.venv, self.recorder, self.info_keys = agent, venv, recorder, tuple(info_keys)
-        self.solver = mpc_solver(agent)
+        self.policy = mpc_policy(agent)
+        self.solver = None if self.policy is None else self.policy.solver
+        self.record_plans = record_plans and self.policy is not None
         self.mpc_results: list[MpcResult] = []
         self.callback: Callable[[StepData], None] | None = None
         self.records: list[EpisodeRecord] = []
@@ -168,7 +148,10 @@ class _Driver:
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Any:
         if episode_start is not None and bool(episode_start[0]):
             self._new_episode(self.venv.unwrapped.reset_infos[0])  # the reset this step starts from
-        return self.agent.predict(observation, state=state, episode_start=episode_start, deterministic=deterministic)
+        out = self.agent.predict(observation, state=state, episode_start=episode_start, deterministic=deterministic)
+        if self.record_plans:
+            self.mpc_results += self.policy.last_results  # type: ignore[union-attr]
+        return out
 
     def on_step(self, local_vars: dict[str, Any], _globals: dict[str, Any]) -> None:
         info, done = local_vars["info"], bool(local_vars["done"])
@@ -242,13 +225,9 @@ def run_episodes(
         venv.seed(seed)
     if options is not None:
         venv.set_options(options)
-    driver = _Driver(agent, venv, recorder, info_keys)
+    driver = _Driver(agent, venv, recorder, info_keys, record_plans)
     driver.callback = callback
-    with _recorded_mpc_steps(driver.solver, record_plans) as results:
-        driver.mpc_results = results
-        evaluate_policy(
-            driver, venv, n_eval_episodes=n_episodes, deterministic=deterministic, callback=driver.on_step, warn=False
-        )
+    evaluate_policy(driver, venv, n_eval_episodes=n_episodes, deterministic=deterministic, callback=driver.on_step, warn=False)
     return driver.records
 
 

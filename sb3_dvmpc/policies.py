@@ -22,6 +22,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_dvmpc.mpc.interface import PredictionModel, check_prediction_model
+from sb3_dvmpc.mpc.result import MpcResult
 from sb3_dvmpc.mpc.settings import MpcSettings
 from sb3_dvmpc.mpc.sqp import MpcSolver
 from sb3_dvmpc.mpc.value import ValueNet, ValueSpec
@@ -162,6 +163,8 @@ class MpcPolicy(BasePolicy):
         self.value_target.requires_grad_(False)
         self.optimizer = self.optimizer_class(self.value_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
         self.solver = MpcSolver(prediction_model, self.settings, self.value_spec)
+        self.last_results: list[MpcResult] = []
+        """The MPC's result (plan, status, solve time) for each row of the last :meth:`predict` call."""
         self.reset_mpc_stats()
         self.sync_mpc()
 
@@ -300,8 +303,10 @@ class MpcPolicy(BasePolicy):
         starts = np.zeros(len(batch), dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
         starts = np.broadcast_to(starts.reshape(-1), (len(batch),))
         actions = np.empty((len(batch), *self.action_space.shape), dtype=np.float32)  # type: ignore[misc]
+        self.last_results = []
         for i, row in enumerate(batch):
             result = self.solver.step(row, env_index=i, episode_start=bool(starts[i]))
+            self.last_results.append(result)
             self._solve_times.append(float(result.solve_time))
             self._iterations.append(int(result.iterations))
             self._failures += int(not result.success)

@@ -106,6 +106,7 @@ def test_an_mpc_policy_drives_as_its_solver_does_and_its_plans_are_kept() -> Non
     n, nx = policy.solver.horizon, policy.solver.model.nx
     assert record.length == 10 and record.x_plans.shape == (10, n + 1, nx) and record.u_plans.shape[:2] == (10, n)
     assert record.mpc_failures == 0 and "step" not in vars(policy.solver)  # the solver's own method again
+    assert record.mpc_steps[-1] is policy.last_results[0]  # the plans are the policy's own results, kept per step
     # The same closed loop written out: the solver's actions on the same observations, warm starts included.
     solver, env = baseline_policy("expert").solver, _short_ugv()
     obs, _ = env.reset()

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_dvmpc.evaluation import EpisodeRecord
@@ -60,14 +61,18 @@ def test_the_full_protocol_is_the_issues() -> None:
     assert all(not r.hyperparams for r in runs.values())  # the packaged configs as they are
 
 
-def test_model_free_baselines_are_built_from_the_zoo_configs() -> None:
-    td3 = build_model_free("td3", "dense", 0, {"episode_duration": 5.0})
+def test_model_free_baselines_are_built_by_rl_zoo_from_the_zoo_configs(tmp_path: Path) -> None:
+    td3 = build_model_free("td3", "dense", 0, {"episode_duration": 5.0}, tmp_path / "td3")
     assert td3.gamma == 0.98 and td3.learning_starts == 1000 and td3.batch_size == 256
     np.testing.assert_allclose(td3.action_noise._sigma, [0.1, 0.1])
     assert td3.policy.net_arch == [400, 300]
-    ppo = build_model_free("ppo", "dense", 0, {"episode_duration": 5.0}, n_steps=64)
+    ppo = build_model_free("ppo", "dense", 0, {"episode_duration": 5.0}, tmp_path / "ppo", n_steps=64)
     assert isinstance(ppo.get_env(), VecNormalize) and ppo.get_env().gamma == 0.98
     assert ppo.n_envs == 4 and ppo.n_steps == 64 and ppo.use_sde
+    # RL Zoo's own record of the run: the entry with the override, and the env arguments.
+    config_yml = next((tmp_path / "ppo").rglob("config.yml")).read_text()
+    saved = yaml.load(config_yml, Loader=yaml.UnsafeLoader)  # an OrderedDict, read as RL Zoo's enjoy reads it
+    assert dict(saved)["n_steps"] == 64 and dict(saved)["policy"] == "MlpPolicy"
 
 
 def _quick(args: list[str], out: Path) -> subprocess.CompletedProcess[str]:

@@ -1,14 +1,17 @@
 """Training runs and the agents of the evaluated controllers.
 
 A run (:class:`~ugv_experiments.config.RunSpec`) trains one seed of DVMPC (the package's defaults, TDMPC roll-outs on
-the dense reward, DMPC roll-outs on the sparse one) or of a model-free baseline (SB3 built from the packaged RL Zoo
-config ``zoo_configs/<algo>.yml``), on random paths at the training tau, with a learning curve on the evaluation
-set. Every seed is stored under ``OUT/runs/`` (the model, and a JSON record with its curve and key), and a stored seed
-whose key matches is reused: an interrupted reproduction resumes where it stopped.
+the dense reward, DMPC roll-outs on the sparse one) or of a model-free baseline (SB3, built by RL Zoo's
+``ExperimentManager`` from the packaged config ``zoo_configs/<algo>.yml``), on random paths at the training tau, with a
+learning curve on the evaluation set. Every seed is stored under ``OUT/runs/`` (the model, and a JSON record with its
+curve and key), and a stored seed whose key matches is reused: an interrupted reproduction resumes where it stopped.
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
+import io
 import json
 import pickle
 import time
@@ -24,13 +27,10 @@ import numpy as np
 import torch as th
 from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
-from sb3_dvmpc import DVMPC
+from sb3_dvmpc import DVMPC, zoo
 from sb3_dvmpc.evaluation import CurveCallback
-from sb3_dvmpc.zoo import config_path
 from ugv_experiments.config import CONTROLLERS, Config, RunSpec
 from ugv_experiments.evaluation import ENV_IDS, EnvWrapper, baseline_policy, eval_episodes, evaluate
 
@@ -38,8 +38,6 @@ MODEL_FREE_CLASSES: dict[str, type[BaseAlgorithm]] = {"sac": SAC, "td3": TD3, "p
 STEP_COST: dict[str, float] = {"dvmpc": 7.0, "sac": 20.0, "td3": 20.0, "ppo": 1.0}
 """Rough relative cost of one training env step (an MPC solve and a critic update; SAC's and TD3's updates of large
 networks; PPO's cheap rollouts), to start the longest runs first."""
-ZOO_ONLY_KEYS = ("n_timesteps", "n_envs", "normalize", "noise_type", "noise_std", "policy")
-"""Keys of a zoo config entry that RL Zoo consumes itself; every other key is a constructor argument."""
 
 
 @dataclass
@@ -51,43 +49,33 @@ class Agent:
 
 
 # ------------------------------------------------------------------------------------------------ model-free, zoo
-def zoo_entry(algo: str, env_id: str) -> dict[str, Any]:
-    """The packaged zoo config entry of ``algo`` for ``env_id`` (``"UGV/PathTracking-v0"``)."""
+def build_model_free(
+    algo: str, reward: str, seed: int, env_kwargs: dict[str, Any], log_folder: Path, **overrides: Any
+) -> BaseAlgorithm:
+    """An SB3 model from the packaged zoo config, built by RL Zoo's own ``ExperimentManager.setup_experiment()``, as
+    ``dvmpc-zoo train`` builds it: its monitored envs, ``VecNormalize``, action noise and schedules.
+
+    :param algo: ``"sac"``, ``"td3"`` or ``"ppo"``
+    :param reward: ``"dense"`` or ``"sparse"``: the env id of :data:`~ugv_experiments.evaluation.ENV_IDS`
+    :param seed: the model's and the envs' seed
+    :param env_kwargs: arguments of the training env
+    :param log_folder: RL Zoo's log folder (its monitor files and the ``config.yml`` of the run)
+    :param overrides: hyperparameters replacing the config entry's (RL Zoo's ``--hyperparams``)
+    """
     try:
-        import yaml
-    except ImportError as e:  # PyYAML comes with the [zoo] extra (RL Zoo)
-        raise ImportError("The model-free baselines read zoo_configs/*.yml: pip install 'sb3-dvmpc[zoo]'.") from e
-    path = config_path(algo)
-    if path is None:
-        raise FileNotFoundError(f"no packaged zoo_configs/{algo}.yml")
-    return dict(yaml.safe_load(path.read_text())[env_id])
-
-
-def _action_noise(entry: dict[str, Any], n_actions: int) -> Any:
-    kind, std = entry.get("noise_type"), entry.get("noise_std")
-    if kind is None:
-        return None
-    noises = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}
-    return noises[kind](mean=np.zeros(n_actions), sigma=std * np.ones(n_actions))
-
-
-def build_model_free(algo: str, reward: str, seed: int, env_kwargs: dict[str, Any], **overrides: Any) -> BaseAlgorithm:
-    """An SB3 model from the packaged zoo config, as RL Zoo builds it: ``n_envs`` monitored envs, ``VecNormalize``
-    (with the algorithm's gamma) when ``normalize``, the action noise, ``policy_kwargs`` evaluated from its string."""
-    env_id = ENV_IDS[reward]
-    entry = {**zoo_entry(algo, env_id.split(":")[1]), **overrides}
-    kwargs = {k: v for k, v in entry.items() if k not in ZOO_ONLY_KEYS}
-    if isinstance(kwargs.get("policy_kwargs"), str):  # RL Zoo evaluates it; the packaged ones are dict(...) literals
-        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"], {"__builtins__": {}, "dict": dict, "nn": th.nn})
-    env: VecEnv = make_vec_env(env_id, n_envs=entry.get("n_envs", 1), seed=seed, env_kwargs=env_kwargs)
-    normalize = entry.get("normalize", False)
-    if normalize:
-        options = eval(normalize, {"__builtins__": {}, "dict": dict}) if isinstance(normalize, str) else {}
-        env = VecNormalize(env, **{**(options if isinstance(options, dict) else {}), "gamma": kwargs["gamma"]})
-    noise = _action_noise(entry, env.action_space.shape[0])
-    if noise is not None:
-        kwargs["action_noise"] = noise
-    return MODEL_FREE_CLASSES[algo](entry["policy"], env, seed=seed, device="cpu", verbose=0, **kwargs)
+        from rl_zoo3.exp_manager import ExperimentManager
+    except ImportError as e:
+        raise ImportError("The model-free baselines are built by RL Zoo: pip install 'sb3-dvmpc[zoo]'.") from e
+    zoo.register()
+    env_id = ENV_IDS[reward].split(":")[1]  # RL Zoo looks the id up in gymnasium's registry, where ugv_envs put it
+    manager = ExperimentManager(
+        argparse.Namespace(algo=algo, env=env_id), algo, env_id, str(log_folder), eval_freq=-1, hyperparams=overrides or None,
+        env_kwargs=env_kwargs, seed=seed, verbose=0, device="cpu", config=str(zoo.config_path(algo)),
+    )  # fmt: skip
+    with contextlib.redirect_stdout(io.StringIO()):  # it prints the hyperparameters and env_kwargs
+        setup = manager.setup_experiment()
+    assert setup is not None  # None only when optimising hyperparameters
+    return setup[0]
 
 
 def normalized_env(statistics: bytes) -> EnvWrapper:
@@ -127,9 +115,11 @@ def agent_of(name: str, model: Any = None, statistics: bytes | None = None, tau:
 
 
 def run_files(out: Path, run: str, seed: int) -> dict[str, Path]:
-    """The stored files of one seed of a run: its record, its model and the observation statistics."""
+    """The stored files of one seed of a run: its record, its model, the observation statistics and (model-free runs)
+    RL Zoo's log folder."""
     base = out / "runs" / f"{run}_seed{seed}"
-    return {"record": base.with_suffix(".json"), "model": base.with_suffix(".zip"), "statistics": base.with_suffix(".pkl")}
+    return {"record": base.with_suffix(".json"), "model": base.with_suffix(".zip"), "statistics": base.with_suffix(".pkl"),
+            "zoo_logs": base.with_name(base.name + "_zoo")}  # fmt: skip
 
 
 def load_agent(out: Path, cfg: Config, name: str, seed: int) -> Agent:
@@ -161,11 +151,11 @@ def seeds_of(cfg: Config, name: str) -> int:
 
 
 # ------------------------------------------------------------------------------------------------ training
-def _make_model(cfg: Config, spec: RunSpec, seed: int) -> BaseAlgorithm:
+def _make_model(cfg: Config, spec: RunSpec, seed: int, log_folder: Path) -> BaseAlgorithm:
     hyperparams = dict(spec.hyperparams)
     env_kwargs = {**cfg.env_kwargs, "path": "random", "turn_time_constant": cfg.train_tau}
     if spec.algo != "dvmpc":
-        return build_model_free(spec.algo, spec.reward, seed, env_kwargs, **hyperparams)
+        return build_model_free(spec.algo, spec.reward, seed, env_kwargs, log_folder, **hyperparams)
     return DVMPC("MpcPolicy", gym.make(ENV_IDS[spec.reward], **env_kwargs), seed=seed, **hyperparams)
 
 
@@ -218,12 +208,12 @@ def train_run(out: Path, cfg: Config, run: str, seed: int) -> dict[str, Any]:
         return stored
     th.set_num_threads(1)  # one process per seed, one core each
     spec = cfg.runs[run]
-    model = _make_model(cfg, spec, seed)
+    files = run_files(out, run, seed)
+    model = _make_model(cfg, spec, seed, files["zoo_logs"])
     curve = CurveCallback(spec.eval_every, lambda m: curve_point(m, spec, cfg), at_start=True, timed=True)
     t0 = time.perf_counter()
     model.learn(spec.steps, callback=curve)
     train_s = time.perf_counter() - t0 - curve.eval_time
-    files = run_files(out, run, seed)
     files["record"].parent.mkdir(parents=True, exist_ok=True)
     model.save(files["model"])
     statistics = _statistics(model)

@@ -1,5 +1,5 @@
-"""Properties of the packages' source: ``sb3_dvmpc`` stays robot-agnostic, ``ugv_envs`` knows no algorithm (the
-experiments that use both live in ``ugv_experiments``)."""
+"""Properties of the packages' source: ``sb3_dvmpc`` stays robot-agnostic, the robot packages ``ugv_envs`` and
+``cartpole_envs`` know no algorithm (the experiments that use both live in ``ugv_experiments``)."""
 
 from __future__ import annotations
 
@@ -8,12 +8,13 @@ from pathlib import Path
 
 import pytest
 
+import cartpole_envs
 import sb3_dvmpc
 import ugv_envs
 
 SOURCES = sorted(Path(sb3_dvmpc.__file__).parent.rglob("*.py"))
-ENV_PACKAGES = ("ugv_envs", "ugv_experiments")
-ENV_SOURCES = sorted(Path(ugv_envs.__file__).parent.rglob("*.py"))
+ENV_PACKAGES = ("ugv_envs", "cartpole_envs", "ugv_experiments")
+ENV_SOURCES = sorted(p for pkg in (ugv_envs, cartpole_envs) for p in Path(pkg.__file__).parent.rglob("*.py"))
 ALGORITHM_PACKAGES = ("sb3_dvmpc", "stable_baselines3", "ugv_experiments")
 
 
@@ -50,8 +51,8 @@ def test_sb3_dvmpc_code_names_no_env_package(path: Path) -> None:
     assert not named, f"{path.name} names an env package outside docstrings and comments: {named}"
 
 
-@pytest.mark.parametrize("path", ENV_SOURCES, ids=lambda p: p.name)
-def test_ugv_envs_code_names_no_algorithm(path: Path) -> None:
+@pytest.mark.parametrize("path", ENV_SOURCES, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_env_packages_code_names_no_algorithm(path: Path) -> None:
     named = [n for n in _names(ast.parse(path.read_text())) if any(pkg in n for pkg in ALGORITHM_PACKAGES)]
     assert not named, f"{path.name} names an algorithm package outside docstrings and comments: {named}"
 

@@ -29,6 +29,7 @@ import sb3_dvmpc.zoo as zoo
 
 ENV = "UGV/PathTracking-v0"
 SPARSE_ENV = "UGV/PathTrackingSparse-v0"
+CARTPOLE_ENVS = ("CartPole/SwingUp-v0", "CartPole/SwingUpSparse-v0")  # the second robot's ids (cartpole_envs)
 FOLDER = str(EnvironmentName(ENV))  # RL Zoo's folder name: "UGV-PathTracking-v0"
 SHORT_EPISODES = ["--env-kwargs", "episode_duration:5.0"]
 # One torch thread: the critic nets are tiny and a second thread only adds contention on a shared 2-core machine.
@@ -256,6 +257,7 @@ def build_from_config(algo: str, env_id: str, log_folder: Path) -> Any:
     """Build the model exactly as ``dvmpc-zoo train`` does: RL Zoo's ExperimentManager on the packaged YAML."""
     from rl_zoo3.exp_manager import ExperimentManager
 
+    import cartpole_envs  # noqa: F401
     import ugv_envs  # noqa: F401
 
     zoo.register()
@@ -276,11 +278,12 @@ def test_every_config_key_is_a_valid_argument(algo: str, tmp_path: Path) -> None
     path = zoo.config_path(algo)
     assert path is not None and path.parent.name == "zoo_configs"
     entries = yaml.safe_load(path.read_text())
-    assert {ENV, SPARSE_ENV} <= set(entries)
+    assert {ENV, SPARSE_ENV, *CARTPOLE_ENVS} <= set(entries)
+    assert {"ugv_envs", "cartpole_envs"} <= set(entries[zoo.CONFIG_PACKAGES_KEY])
     # Keys RL Zoo consumes itself (env set-up, noise, budget); every other key must be a constructor argument.
     zoo_keys = {"n_timesteps", "n_envs", "normalize", "env_kwargs", "noise_type", "noise_std", "env_wrapper", "callback"}
     ctor = set(inspect.signature(ALGOS[algo].__init__).parameters)
-    for env_id in (ENV, SPARSE_ENV):
+    for env_id in (ENV, SPARSE_ENV, *CARTPOLE_ENVS):
         entry = entries[env_id]
         unknown = set(entry) - zoo_keys - ctor
         assert not unknown, f"{algo}.yml[{env_id}]: not {ALGOS[algo].__name__} arguments: {sorted(unknown)}"
@@ -366,8 +369,8 @@ def test_env_packages_come_from_the_conf_file_or_the_command_line(tmp_path: Path
     cli = ["--algo", "sac", "--env", "cli_pkg/Pendulum-v0", "--gym-packages", f"cli_pkg_{tmp_path.name}"]
     zoo._prepare_replay(cli, "enjoy")
     assert "cli_pkg/Pendulum-v0" in gym.registry
-    # The packaged configs name the UGV package, so their ids need no flag.
-    assert zoo._config_packages(zoo.config_path("dvmpc")) == ["ugv_envs"]
+    # The packaged configs name the robot packages, so their ids need no flag.
+    assert zoo._config_packages(zoo.config_path("dvmpc")) == ["ugv_envs", "cartpole_envs"]
 
 
 def test_unknown_command_is_refused() -> None:

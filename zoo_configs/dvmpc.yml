@@ -9,7 +9,7 @@
 # comments inside it are part of that string. replay_buffer_kwargs is read as it stands.
 
 # The module whose import registers the env ids below; dvmpc-zoo imports it (RL Zoo ignores this key).
-gym_packages: [ugv_envs]
+gym_packages: [ugv_envs, cartpole_envs]
 
 
 # Dense reward -(x_e^2 + y_e^2), TDMPC roll-outs: the paper's main setting (Sections 3, 4.2-4.4; Appendix A).
@@ -76,3 +76,77 @@ UGV/PathTrackingSparse-v0:
   replay_buffer_kwargs:        # the paper's symmetry augmentation
     mirror_obs: "ugv_envs.symmetry:mirror_obs"        # observation mirror
     mirror_action: "ugv_envs.symmetry:mirror_action"  # action mirror
+
+# Cart-pole swing-up (cartpole_envs, dt = 0.05 s, 200-step episodes), the project's second robot. The UGV's settings,
+# re-timed: the same discount and n-step span per second (gamma 0.99 and n = 20 at 0.05 s are 0.98 and 10 at 0.1 s),
+# and a horizon that swings the pole up on its own (N = 40, 2 s: Expert MPC swings up from every hanging start at
+# tau = 0 and 0.1 s, Naive MPC from most at tau = 0, and so do the untrained TDMPC and the untrained sparse DMPC here at
+# tau = 0; tests/test_cartpole_swingup.py), since a 5-step horizon cannot see past the first push and the untrained
+# value knows nothing of pumping. The warm-start tolerance is wider than the UGV's: with a lagged actuator the pole's
+# rate leaves the nominal prediction by more than 0.2 rad/s in some steps (3% of Expert's at tau = 0.1 s), which would
+# then cold-start from a zero-force guess.
+CartPole/SwingUp-v0:
+  n_timesteps: 10000           # env steps: 50 episodes of 10 s
+  policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target
+  gamma: 0.99                  # discount of the n-step targets and of the MPC's stages (the UGV's 0.98 per 0.1 s)
+  n_steps: 20                  # n of the n-step target R^(n): 1 s, as the UGV's 10 steps of 0.1 s
+  batch_size: 128              # minibatch M before mirror augmentation (the augmented batch has 2 M samples)
+  train_freq: 1                # Z: train the critic every Z env steps
+  gradient_steps: 1            # critic updates per training
+  tau: 0.005                   # Polyak coefficient of the target critic
+  learning_rate: 1.0e-3        # Adam step size of the critic
+  beta: 0.1                    # weight of the Jacobian penalty beta * mean(||dV/ds||^2)
+  weight_decay: 1.0e-5         # lambda of the L2 term lambda * ||theta||^2 in the critic's loss
+  learning_starts: 200         # env steps (driven by the MPC, never random) before the first critic update: 1 episode
+  buffer_size: 20000           # replay capacity in transitions: the whole run fits
+  policy_kwargs: |
+    dict(
+        mode="tdmpc",          # actor: reward stage cost + value as terminal cost (TDMPC)
+        horizon=40,            # MPC horizon N in steps of dt = 0.05 s (2 s): long enough to plan the pumping
+        qp_solver="hpipm",     # CasADi conic plugin for the SQP's QPs
+        sqp_iterations=1,      # SQP iterations per control step; 1 is the real-time iteration
+        mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian
+        warm_start_tolerance=1.0,   # max-norm gap (m, rad, m/s, rad/s) up to which the shifted plan is reused
+        net_arch=[64, 64],     # hidden layers of the value network
+        value_architecture="icnn",  # input-convex: V concave in its input, its maximum at the upright rest
+        value_envelope=1.0,    # fixed quadratic envelope: V falls off the data
+        value_curvature="auto",     # the value's exact (concave) Hessian in the QP
+        value_stage="difference",   # DMPC's stage term (unused in tdmpc)
+    )
+  replay_buffer_kwargs:        # symmetry augmentation: each batch also enters mirrored about the rail's centre
+    mirror_obs: "cartpole_envs.symmetry:mirror_obs"        # x, sin theta, the speeds and the forces negated
+    mirror_action: "cartpole_envs.symmetry:mirror_action"  # the force command negated
+
+# Sparse swing-up reward (0 while cos theta > 0.95 and |x| < 0.25 m, else -1), DMPC roll-outs: the dense settings
+# with the reward, the actor mode and the budget changed, as for the UGV.
+CartPole/SwingUpSparse-v0:
+  n_timesteps: 40000           # env steps: 200 episodes of 10 s
+  policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target
+  gamma: 0.99                  # discount of the n-step targets and of the MPC's stages
+  n_steps: 20                  # n of the n-step target R^(n)
+  batch_size: 128              # minibatch M before mirror augmentation
+  train_freq: 1                # Z: train the critic every Z env steps
+  gradient_steps: 1            # critic updates per training
+  tau: 0.005                   # Polyak coefficient of the target critic
+  learning_rate: 1.0e-3        # Adam step size of the critic
+  beta: 0.1                    # weight of the Jacobian penalty
+  weight_decay: 1.0e-5         # lambda of the L2 term in the critic's loss
+  learning_starts: 200         # env steps (driven by the MPC) before the first critic update
+  buffer_size: 40000           # replay capacity in transitions: the whole run fits
+  policy_kwargs: |
+    dict(
+        mode="dmpc",           # actor: the value as stage (exact value gain) and terminal cost (DMPC); no reward needed
+        horizon=40,            # MPC horizon N in steps of dt = 0.05 s (2 s)
+        qp_solver="hpipm",     # CasADi conic plugin for the SQP's QPs
+        sqp_iterations=1,      # SQP iterations per control step (the real-time iteration)
+        mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian
+        warm_start_tolerance=1.0,   # max-norm gap up to which the shifted plan is reused
+        net_arch=[64, 64],     # hidden layers of the value network
+        value_architecture="icnn",  # input-convex: V concave, its maximum at the upright rest over the centre
+        value_envelope=1.0,    # fixed quadratic envelope: V falls off the data
+        value_curvature="auto",     # the value's exact (concave) Hessian in the QP
+        value_stage="difference",   # DMPC's stage term: the exact value gain of a step
+    )
+  replay_buffer_kwargs:        # symmetry augmentation about the rail's centre
+    mirror_obs: "cartpole_envs.symmetry:mirror_obs"        # observation mirror
+    mirror_action: "cartpole_envs.symmetry:mirror_action"  # action mirror

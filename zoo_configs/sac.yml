@@ -7,7 +7,7 @@
 # gamma 0.98 (a 5 s horizon) is also DVMPC's value, so the returns compare.
 
 # The module whose import registers the env ids below; dvmpc-zoo imports it (RL Zoo ignores this key).
-gym_packages: [ugv_envs]
+gym_packages: [ugv_envs, cartpole_envs]
 
 UGV/PathTracking-v0:
   n_timesteps: 50000
@@ -33,6 +33,37 @@ UGV/PathTrackingSparse-v0:
   learning_starts: 1000
   ent_coef: auto
   gamma: 0.98
+  tau: 0.02
+  train_freq: 8
+  gradient_steps: 8
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+# Cart-pole swing-up (cartpole_envs): the same settings with gamma 0.99, the UGV's 0.98 per 0.1 s at dt = 0.05 s. An
+# episode is 200 steps (10 s), so 50k steps are 250 episodes.
+CartPole/SwingUp-v0:
+  n_timesteps: 50000
+  policy: MlpPolicy
+  learning_rate: 7.3e-4
+  buffer_size: 50000
+  batch_size: 256
+  learning_starts: 1000
+  ent_coef: auto
+  gamma: 0.99
+  tau: 0.02
+  train_freq: 8
+  gradient_steps: 8
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+# Sparse swing-up reward: the same settings, so that only the reward differs.
+CartPole/SwingUpSparse-v0:
+  n_timesteps: 50000
+  policy: MlpPolicy
+  learning_rate: 7.3e-4
+  buffer_size: 50000
+  batch_size: 256
+  learning_starts: 1000
+  ent_coef: auto
+  gamma: 0.99
   tau: 0.02
   train_freq: 8
   gradient_steps: 8

@@ -6,7 +6,7 @@
 # them and learning starts after 1000 steps (4 episodes) instead of 10000.
 
 # The module whose import registers the env ids below; dvmpc-zoo imports it (RL Zoo ignores this key).
-gym_packages: [ugv_envs]
+gym_packages: [ugv_envs, cartpole_envs]
 
 UGV/PathTracking-v0:
   n_timesteps: 50000
@@ -31,6 +31,37 @@ UGV/PathTrackingSparse-v0:
   batch_size: 256
   learning_starts: 1000
   gamma: 0.98
+  train_freq: 1
+  gradient_steps: 1
+  noise_type: normal
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=[400, 300])"
+
+# Cart-pole swing-up (cartpole_envs): the same settings with gamma 0.99 (the UGV's 0.98 per 0.1 s at dt = 0.05 s);
+# 50k steps are 250 episodes of 200 steps.
+CartPole/SwingUp-v0:
+  n_timesteps: 50000
+  policy: MlpPolicy
+  learning_rate: 1.0e-3
+  buffer_size: 50000
+  batch_size: 256
+  learning_starts: 1000
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 1
+  noise_type: normal
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=[400, 300])"
+
+# Sparse swing-up reward: the same settings, so that only the reward differs.
+CartPole/SwingUpSparse-v0:
+  n_timesteps: 50000
+  policy: MlpPolicy
+  learning_rate: 1.0e-3
+  buffer_size: 50000
+  batch_size: 256
+  learning_starts: 1000
+  gamma: 0.99
   train_freq: 1
   gradient_steps: 1
   noise_type: normal

@@ -1,0 +1,233 @@
+"""The cart-pole's prediction model: what an MPC needs to plan for it (the ``sb3_dvmpc.mpc`` interface).
+
+This implements ``sb3_dvmpc.mpc.interface.PredictionModel`` structurally; it does not import ``sb3_dvmpc``.
+
+Frames and states
+-----------------
+The frame is fixed (the rail's), and the task has no moving reference: the goal is always the upright pole over the
+rail's centre, which the cost functions carry themselves. So there are no reference entries, ``nr = 0``. The MPC's
+state is the nominal model's ``x = [x, x_dot, theta, theta_dot]`` with ``theta = atan2(sin, cos)`` of the
+observation, and its input the force ``u = [F]`` in N. The nominal model has no actuator lag, so the plant's lagged
+force ``obs[5]`` is not part of it; the action is the first planned force itself (normalised).
+
+The observation wraps the angle and a plan does not, so :meth:`shift_state` shifts a plan's angles by a multiple of
+``2 pi`` to meet the next observation's (the frame itself does not move): a warm start stays consistent when the pole
+swings through the bottom, where ``atan2`` jumps.
+
+Value input
+-----------
+``[x, cos theta, sin theta, x_dot, theta_dot]``: the observation's first five entries, continuous in the angle.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from cartpole_envs import symmetry
+from cartpole_envs.model import NU, NX, CartPoleParams, casadi_discrete_dynamics, casadi_dynamics
+from cartpole_envs.rewards import REWARD_FUNCTIONS, REWARD_TYPES, dense_residuals
+
+VALUE_INDEX: tuple[int, ...] = (0, 1, 2, 3, 4)
+"""Observation entries that form the value input."""
+MAX_HORIZON: int = 200
+"""The longest horizon a model accepts: one default episode (10 s); the observation limits none, having no preview."""
+
+# Expert MPC weights, on the error [x, 1 - cos theta, sin theta, x_dot, theta_dot] and the input [F] (Q_N = Q), tuned
+# by hand on the hanging starts at N = 40 (tests/test_cartpole_swingup.py prints the table). The angle's weight is on
+# both (1 - cos) and sin, so that the pole's error is 2 (1 - cos theta) in all (periodic, smooth, largest hanging
+# down); the cart's position weight keeps it on the rails. Speed weights of 1 make hanging still the RTI's local
+# minimum (it never pumps); 0.1 lets it pump. The force weight trades speed for robustness: R = 1e-3 swings up at tau = 0
+# but is bang-bang and loses the pole under a 0.02 s lag; R = 0.2 swings up and holds every start at tau = 0 and 0.1 s;
+# R = 1 never swings up.
+EXPERT_Q: tuple[float, ...] = (1.0, 10.0, 10.0, 0.1, 0.1)
+EXPERT_R: tuple[float, ...] = (0.2,)
+EXPERT_QN: tuple[float, ...] = (1.0, 10.0, 10.0, 0.1, 0.1)
+
+
+class CartPolePredictionModel:
+    """The nominal cart-pole and the swing-up task of the cart-pole envs.
+
+    :param params: the robot's physical parameters (the env's)
+    :param reward: ``"dense"`` (differentiable, a sum of squares) or ``"sparse"`` (0 in the upright target, else -1)
+    """
+
+    nx: int = NX
+    nu: int = NU
+    nr: int = 0
+    n_value: int = 5
+    max_horizon: int = MAX_HORIZON
+    value_input_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 2.0, 5.0)
+    """Typical magnitudes of the value input, a suggested ``ValueSpec.input_scale``."""
+    value_input_goal: tuple[float, ...] = (0.0, 1.0, 0.0, 0.0, 0.0)
+    """The value input of the goal: the pole upright and at rest over the rail's centre (its own mirror image)."""
+
+    def __init__(self, params: CartPoleParams | None = None, reward: str = "dense") -> None:
+        if reward not in REWARD_TYPES:
+            raise ValueError(f"reward={reward!r} is not allowed; allowed: {REWARD_TYPES}.")
+        if params is not None and not isinstance(params, CartPoleParams):
+            raise ValueError(f"params={params!r} must be a CartPoleParams or None.")
+        self.params = params if params is not None else CartPoleParams()
+        self.reward_type = reward
+
+    def __repr__(self) -> str:
+        return f"CartPolePredictionModel(params={self.params!r}, reward={self.reward_type!r})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, CartPolePredictionModel) and (self.params, self.reward_type) == (
+            other.params,
+            other.reward_type,
+        )
+
+    def __hash__(self) -> int:
+        return hash((self.params, self.reward_type))
+
+    @property
+    def dt(self) -> float:
+        """Control period in seconds."""
+        return self.params.dt
+
+    @property
+    def reward_is_differentiable(self) -> bool:
+        """Only the dense reward can be a cost term."""
+        return self.reward_type == "dense"
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of the observations this model reads."""
+        return symmetry.OBS_DIM
+
+    # ---- dynamics and the observation ------------------------------------------------------------------------------
+
+    def dynamics(self) -> ca.Function:
+        """The nominal cart-pole ``Function([x (4), u (1)], [x_dot (4)])``."""
+        return casadi_dynamics(self.params)
+
+    def discrete_dynamics(self) -> ca.Function:
+        """One control period of the nominal cart-pole, ``Function([x (4), u (1)], [x_next (4)])``, by RK4 (the
+        plant's integrator)."""
+        return casadi_discrete_dynamics(self.params)
+
+    def _check_horizon(self, horizon: int) -> None:
+        if not 1 <= horizon <= self.max_horizon:
+            raise ValueError(f"horizon={horizon} is outside the allowed range 1..{self.max_horizon}.")
+
+    def split_observation(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        """Initial MPC state ``[x, x_dot, atan2(sin, cos), theta_dot]`` ``(4,)`` and the (empty) references
+        ``(N+1, 0)``."""
+        self._check_horizon(horizon)
+        obs = np.asarray(obs, dtype=float)
+        if obs.shape != (self.obs_dim,):
+            raise ValueError(f"observation has shape {obs.shape}; expected ({self.obs_dim},).")
+        x0 = np.array([obs[0], obs[3], math.atan2(obs[2], obs[1]), obs[4]])
+        return x0, np.zeros((horizon + 1, 0))
+
+    # ---- the task ------------------------------------------------------------------------------------------------
+
+    @staticmethod
+    def _task(x: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX]:
+        # The state in the rewards' coordinates (x, cos theta, sin theta, x_dot, theta_dot).
+        return x[0], ca.cos(x[2]), ca.sin(x[2]), x[1], x[3]
+
+    def value_input(self, x: ca.SX, ref: ca.SX) -> ca.SX:
+        """``[x, cos theta, sin theta, x_dot, theta_dot]`` of a predicted state."""
+        del ref
+        return ca.vertcat(*self._task(x))
+
+    def value_input_from_obs(self, obs: Any) -> Any:
+        """``obs[..., :5]`` for numpy arrays or torch tensors ``(..., 7)``."""
+        return obs[..., list(VALUE_INDEX)]
+
+    def reward_residuals(self, x: ca.SX, u: ca.SX, ref: ca.SX) -> ca.SX | None:
+        """``rho`` with ``reward = -|rho|^2`` for the dense reward (``cartpole_envs.rewards.dense_residuals``), else
+        ``None``."""
+        del u, ref
+        if self.reward_type != "dense":
+            return None
+        return dense_residuals(*self._task(x))
+
+    def reward(self, x: ca.SX, u: ca.SX, ref: ca.SX) -> ca.SX:
+        """The env's reward of a state (``cartpole_envs.rewards``)."""
+        del u, ref
+        return REWARD_FUNCTIONS[self.reward_type](*self._task(x))
+
+    def tracking_error(self, x: ca.SX, ref: ca.SX, ref_rate: ca.SX) -> ca.SX:
+        """``[x, 1 - cos theta, sin theta, x_dot, theta_dot]``: the error w.r.t. the upright rest over the centre."""
+        del ref, ref_rate
+        return ca.vertcat(x[0], 1 - ca.cos(x[2]), ca.sin(x[2]), x[1], x[3])
+
+    def expert_weights(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Diagonal weights ``(Q (5,), R (1,), Q_N (5,))`` of the Expert MPC (see ``EXPERT_Q``)."""
+        return np.array(EXPERT_Q), np.array(EXPERT_R), np.array(EXPERT_QN)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(x_lb, x_ub, u_lb, u_ub)``: the rail and the force limit; the speeds and the angle bounded by a large
+        finite number."""
+        p = self.params
+        return p.x_lb, p.x_ub, p.u_lb, p.u_ub
+
+    # ---- actions and the warm start ------------------------------------------------------------------------------
+
+    def action_from_plan(self, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
+        """The normalised first planned force ``F_0 / force_max``, clipped to [-1, 1]."""
+        del x0
+        a = float(u0[0]) / self.params.force_max
+        return np.array([min(max(a, -1.0), 1.0)])
+
+    def safe_action(self, x0: np.ndarray) -> np.ndarray:
+        """Brake the cart: the force that would stop it within one period, within the limit (keeps it on the rail)."""
+        p = self.params
+        a = -p.total_mass * float(x0[1]) / p.dt / p.force_max
+        return np.array([min(max(a, -1.0), 1.0)])
+
+    def shift_state(self, x: np.ndarray, obs_prev: np.ndarray, obs_next: np.ndarray) -> np.ndarray:
+        """States ``(K, 4)`` (or ``(4,)``) in the next observation's angle convention.
+
+        The frame is fixed, so only the angles change: all are shifted by the multiple of ``2 pi`` that brings the
+        first row's nearest to ``obs_next``'s angle ``atan2(sin, cos)``.
+        """
+        if len(obs_prev) != self.obs_dim or len(obs_next) != self.obs_dim:
+            raise ValueError(f"observations must have length {self.obs_dim}.")
+        x = np.array(x, dtype=float, copy=True)
+        first = float(x[0, 2] if x.ndim == 2 else x[2])
+        # floor(a + 1/2) rather than round(a) (half to even): the rule shift_function can write in CasADi.
+        turns = math.floor((first - math.atan2(float(obs_next[2]), float(obs_next[1]))) / (2 * math.pi) + 0.5)
+        x[..., 2] -= 2 * math.pi * turns
+        return x
+
+    # ---- symmetry (optional members of the interface: the replay buffer's mirror augmentation) ---------------------
+
+    def mirror_obs(self, obs: Any) -> Any:
+        """The mirror image about the rail's centre of observations ``(..., 7)`` (``cartpole_envs.symmetry``)."""
+        return symmetry.mirror_obs(obs)
+
+    def mirror_action(self, action: Any) -> Any:
+        """The mirror image of actions ``(..., 1)``: the force negated (``cartpole_envs.symmetry``)."""
+        return symmetry.mirror_action(action)
+
+    # ---- CasADi forms of the per-step maps (optional members of the interface: MpcSolver's fused fast path) ----------
+
+    def observation_function(self, horizon: int) -> ca.Function:
+        """``split_observation`` as ``Function([obs (7,)], [x0 (4,), ref (0, horizon + 1)])``."""
+        self._check_horizon(horizon)
+        obs = ca.SX.sym("obs", self.obs_dim)
+        x0 = ca.vertcat(obs[0], obs[3], ca.atan2(obs[2], obs[1]), obs[4])
+        return ca.Function("split_observation", [obs], [x0, ca.SX(0, horizon + 1)], ["obs"], ["x0", "ref"])
+
+    def shift_function(self, n_states: int) -> ca.Function:
+        """``shift_state`` as ``Function([x (4, n_states), obs_prev, obs_next], [x (4, n_states)])``, states as
+        columns."""
+        x = ca.SX.sym("x", NX, n_states)
+        obs_prev, obs_next = ca.SX.sym("obs_prev", self.obs_dim), ca.SX.sym("obs_next", self.obs_dim)
+        turns = ca.floor((x[2, 0] - ca.atan2(obs_next[2], obs_next[1])) / (2 * math.pi) + 0.5)
+        out = ca.vertcat(x[:2, :], x[2, :] - 2 * math.pi * turns, x[3:, :])
+        return ca.Function("shift_state", [x, obs_prev, obs_next], [out], ["x", "obs_prev", "obs_next"], ["x_shifted"])
+
+    def action_function(self) -> ca.Function:
+        """``action_from_plan`` as ``Function([x0 (4,), u0 (1,)], [action (1,)])``."""
+        x0, u0 = ca.SX.sym("x0", NX), ca.SX.sym("u0", NU)
+        action = ca.fmin(ca.fmax(u0 / self.params.force_max, -1.0), 1.0)
+        return ca.Function("action_from_plan", [x0, u0], [action], ["x0", "u0"], ["action"])

@@ -28,17 +28,22 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import io
 import runpy
 import sys
 from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
-__all__ = ["COMMANDS", "config_path", "main", "register"]
+if TYPE_CHECKING:
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+__all__ = ["COMMANDS", "build_model", "config_path", "main", "register"]
 
 COMMANDS: dict[str, str] = {
     "train": "rl_zoo3.train",
@@ -150,6 +155,51 @@ def register() -> None:
     ALGOS["dvmpc"] = DVMPC
     HYPERPARAMS_SAMPLER["dvmpc"] = sample_dvmpc_params
     HYPERPARAMS_CONVERTER["dvmpc"] = convert_dvmpc_params
+
+
+def build_model(
+    algo: str,
+    env_id: str,
+    log_folder: str | Path,
+    *,
+    seed: int = 0,
+    env_kwargs: dict[str, Any] | None = None,
+    hyperparams: dict[str, Any] | None = None,
+    conf_file: str | Path | None = None,
+    device: str = "cpu",
+) -> BaseAlgorithm:
+    """A model built as ``dvmpc-zoo train`` builds it, for training from Python: RL Zoo's own
+    ``ExperimentManager.setup_experiment()`` on the conf file's entry (its envs and their monitor files, ``VecNormalize``,
+    action noise, schedules and ``policy_kwargs``).
+
+    :param algo: RL Zoo algorithm name, ``"dvmpc"`` included (registered here)
+    :param env_id: a registered id, or ``"module:Id"`` (``module`` is imported, as on the command line)
+    :param log_folder: RL Zoo's log folder: the monitor files and the run's ``config.yml`` go under it
+    :param seed: the model's and the envs' seed
+    :param env_kwargs: arguments of the training envs (RL Zoo's ``--env-kwargs``)
+    :param hyperparams: entries replacing the conf file's (RL Zoo's ``--hyperparams``)
+    :param conf_file: the conf file (default: the packaged ``zoo_configs/<algo>.yml``); its ``gym_packages:`` are
+        imported
+    :param device: torch device of the model
+    :return: the untrained model; ``model.learn(model_total_timesteps)`` trains it
+    """
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    register()
+    conf = Path(conf_file) if conf_file is not None else config_path(algo)
+    if conf is None:
+        raise FileNotFoundError(f"no conf_file given and no packaged zoo_configs/{algo}.yml")
+    for name in _config_packages(conf):
+        importlib.import_module(name)
+    plain_id = _plain_env_id(env_id)  # RL Zoo looks the id up in gymnasium's registry and names its folders after it
+    manager = ExperimentManager(
+        argparse.Namespace(algo=algo, env=plain_id), algo, plain_id, str(log_folder), eval_freq=-1,
+        hyperparams=hyperparams or None, env_kwargs=env_kwargs, seed=seed, verbose=0, device=device, config=str(conf),
+    )  # fmt: skip
+    with contextlib.redirect_stdout(io.StringIO()):  # it prints the hyperparameters and env_kwargs
+        setup = manager.setup_experiment()
+    assert setup is not None  # None only when optimising hyperparameters
+    return setup[0]
 
 
 def _conf_file(argv: Sequence[str]) -> Path | None:

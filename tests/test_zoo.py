@@ -254,20 +254,26 @@ def test_two_workers_share_one_sqlite_study(tmp_path: Path) -> None:
 
 # ----------------------------------------------------------------------------------------------------- the configs
 def build_from_config(algo: str, env_id: str, log_folder: Path) -> Any:
-    """Build the model exactly as ``dvmpc-zoo train`` does: RL Zoo's ExperimentManager on the packaged YAML."""
-    from rl_zoo3.exp_manager import ExperimentManager
-
-    import cartpole_envs  # noqa: F401
-    import ugv_envs  # noqa: F401
-
-    zoo.register()
-    args = argparse.Namespace(algo=algo, env=env_id)
-    manager = ExperimentManager(
-        args, algo, env_id, str(log_folder), eval_freq=-1, seed=0, verbose=0, device="cpu", config=str(zoo.config_path(algo))
-    )
-    model, _ = manager.setup_experiment()
+    """Build the model as ``dvmpc-zoo train`` does (``zoo.build_model``: RL Zoo's ExperimentManager on the packaged
+    YAML, whose ``gym_packages:`` register the ids)."""
+    model = zoo.build_model(algo, env_id, log_folder)
     model.env.close()
     return model
+
+
+def test_build_model_applies_overrides_env_kwargs_and_module_ids(tmp_path: Path) -> None:
+    from stable_baselines3 import TD3
+
+    model = zoo.build_model("td3", f"ugv_envs:{ENV}", tmp_path, seed=3, env_kwargs={"path": "straight"},
+                            hyperparams={"learning_starts": 7, "gamma": 0.9})  # fmt: skip
+    assert isinstance(model, TD3) and model.learning_starts == 7 and model.gamma == 0.9 and model.seed == 3
+    assert model.env.get_attr("path_name")[0] == "straight"
+    # RL Zoo's record of the run, with the overrides, under the given log folder.
+    (config_yml,) = tmp_path.rglob("config.yml")
+    saved = dict(yaml.load(config_yml.read_text(), Loader=yaml.UnsafeLoader))
+    assert saved["learning_starts"] == 7 and saved["gamma"] == 0.9
+    with pytest.raises(FileNotFoundError, match="no_such_algo"):
+        zoo.build_model("no_such_algo", ENV, tmp_path)
 
 
 @pytest.mark.parametrize("algo", ["dvmpc", *BASELINES])

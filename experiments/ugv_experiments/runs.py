@@ -9,9 +9,6 @@ curve and key), and a stored seed whose key matches is reused: an interrupted re
 
 from __future__ import annotations
 
-import argparse
-import contextlib
-import io
 import json
 import pickle
 import time
@@ -52,8 +49,8 @@ class Agent:
 def build_model_free(
     algo: str, reward: str, seed: int, env_kwargs: dict[str, Any], log_folder: Path, **overrides: Any
 ) -> BaseAlgorithm:
-    """An SB3 model from the packaged zoo config, built by RL Zoo's own ``ExperimentManager.setup_experiment()``, as
-    ``dvmpc-zoo train`` builds it: its monitored envs, ``VecNormalize``, action noise and schedules.
+    """An SB3 model from the packaged zoo config, built by RL Zoo itself (:func:`sb3_dvmpc.zoo.build_model`), as
+    ``dvmpc-zoo train`` builds it.
 
     :param algo: ``"sac"``, ``"td3"`` or ``"ppo"``
     :param reward: ``"dense"`` or ``"sparse"``: the env id of :data:`~ugv_experiments.evaluation.ENV_IDS`
@@ -62,20 +59,7 @@ def build_model_free(
     :param log_folder: RL Zoo's log folder (its monitor files and the ``config.yml`` of the run)
     :param overrides: hyperparameters replacing the config entry's (RL Zoo's ``--hyperparams``)
     """
-    try:
-        from rl_zoo3.exp_manager import ExperimentManager
-    except ImportError as e:
-        raise ImportError("The model-free baselines are built by RL Zoo: pip install 'sb3-dvmpc[zoo]'.") from e
-    zoo.register()
-    env_id = ENV_IDS[reward].split(":")[1]  # RL Zoo looks the id up in gymnasium's registry, where ugv_envs put it
-    manager = ExperimentManager(
-        argparse.Namespace(algo=algo, env=env_id), algo, env_id, str(log_folder), eval_freq=-1, hyperparams=overrides or None,
-        env_kwargs=env_kwargs, seed=seed, verbose=0, device="cpu", config=str(zoo.config_path(algo)),
-    )  # fmt: skip
-    with contextlib.redirect_stdout(io.StringIO()):  # it prints the hyperparameters and env_kwargs
-        setup = manager.setup_experiment()
-    assert setup is not None  # None only when optimising hyperparameters
-    return setup[0]
+    return zoo.build_model(algo, ENV_IDS[reward], log_folder, seed=seed, env_kwargs=env_kwargs, hyperparams=overrides)
 
 
 def normalized_env(statistics: bytes) -> EnvWrapper:

@@ -18,7 +18,7 @@ from sb3_dvmpc.evaluation import EpisodeRecord
 from ugv_experiments.config import TAUS, make_config
 from ugv_experiments.evaluation import episode_scores, episode_summary
 from ugv_experiments.mismatch import heading_wraps
-from ugv_experiments.runs import build_model_free
+from ugv_experiments.runs import build_model_free, schedule_seconds
 from ugv_experiments.sample_efficiency import first_reach, thresholds
 
 EXPERIMENTS = ("mismatch", "training", "paths", "sample-efficiency")
@@ -75,6 +75,14 @@ def test_model_free_baselines_are_built_by_rl_zoo_from_the_zoo_configs(tmp_path:
     assert dict(saved)["n_steps"] == 64 and dict(saved)["policy"] == "MlpPolicy"
 
 
+def test_schedule_seconds_by_hand() -> None:
+    # Process seconds 5 + 1, 4 + 0, 3 + 0, 3 + 0: longest first on two workers, 6 | 4 + 3 | + 3 -> 6 + 3 = 9 and 7.
+    runs = {"a": [{"train_s": 5.0, "eval_s": 1.0}, {"train_s": 4.0, "eval_s": 0.0}],
+            "b": [{"train_s": 3.0, "eval_s": 0.0}, {"train_s": 3.0, "eval_s": 0.0}]}  # fmt: skip
+    assert schedule_seconds(runs, 2) == {"process_s": 16.0, "schedule_s": 9.0}
+    assert schedule_seconds(runs, 1)["schedule_s"] == 16.0
+
+
 def _quick(args: list[str], out: Path) -> subprocess.CompletedProcess[str]:
     proc = subprocess.run(
         [sys.executable, "-m", "ugv_experiments", *args, "--quick", "--out", str(out)],
@@ -111,6 +119,8 @@ def test_the_quick_reproduction_writes_every_experiment(tmp_path: Path) -> None:
     assert [s["curve"]["steps"] for s in training["runs"].values()] == [[0, 150, 300]] * 2
     summary = (tmp_path / "summary.md").read_text()
     assert all(f"| {name} |" in summary for name in ("Naive", "Expert", "TDMPC", "DMPC", "sparse DMPC", "SAC"))
+    cost = json.loads((tmp_path / "summary.json").read_text())["training_runs"]
+    assert 0 < cost["schedule_s"] <= cost["process_s"]
 
     # A second command reuses the stored training runs (a full reproduction resumes the same way).
     stored = {p: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*.json")}

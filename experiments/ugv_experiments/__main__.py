@@ -28,7 +28,7 @@ import numpy as np
 from ugv_experiments import mismatch, paths, plotting, sample_efficiency, training
 from ugv_experiments.config import Config, make_config
 from ugv_experiments.report import jsonable, table
-from ugv_experiments.runs import train_runs
+from ugv_experiments.runs import schedule_seconds, train_runs
 
 EXPERIMENTS: dict[str, Any] = {
     "mismatch": mismatch,
@@ -57,7 +57,8 @@ def summary_rows(results: dict[str, dict[str, Any]], train_tau: float) -> list[l
     return rows
 
 
-def write_summary(out: Path, cfg: Config, results: dict[str, dict[str, Any]], walls: dict[str, float]) -> str:
+def write_summary(out: Path, cfg: Config, results: dict[str, dict[str, Any]], walls: dict[str, float],
+                  cost: dict[str, float]) -> str:  # fmt: skip
     """``summary.md`` (the headline table, then every experiment's tables), ``summary.json`` and ``summary.png``."""
     header = [
         "controller",
@@ -68,12 +69,15 @@ def write_summary(out: Path, cfg: Config, results: dict[str, dict[str, Any]], wa
     ]
     rows = summary_rows(results, cfg.train_tau)
     parts = [f"# UGV experiments{' (quick)' if cfg.quick else ''}", "", table(header, rows), ""]
-    parts += [f"wall time: {', '.join(f'{k} {v:.0f} s' for k, v in walls.items())}", ""]
+    parts += [f"wall time of this command: {', '.join(f'{k} {v:.0f} s' for k, v in walls.items())}", ""]
+    parts += [f"the training runs as measured when trained: {cost['process_s']:.0f} process seconds, "
+              f"{cost['schedule_s']:.0f} s on {cfg.workers} workers (longest first)", ""]  # fmt: skip
     for name, module in EXPERIMENTS.items():
         parts += [f"## {name}", "", module.markdown(results[name]), ""]
     text = "\n".join(parts)
     (out / "summary.md").write_text(text)
-    (out / "summary.json").write_text(json.dumps(jsonable({"header": header, "rows": rows, "wall_s": walls}), indent=1))
+    record = {"header": header, "rows": rows, "wall_s": walls, "training_runs": cost}
+    (out / "summary.json").write_text(json.dumps(jsonable(record), indent=1))
     plotting.plot_summary(header, rows, out / "summary.png")
     return text
 
@@ -94,7 +98,7 @@ def main(argv: list[str] | None = None) -> None:
     walls: dict[str, float] = {}
     t0 = time.perf_counter()
     runs = list(dict.fromkeys(run for name in names for run in EXPERIMENTS[name].RUNS))
-    train_runs(args.out, cfg, runs)
+    records = train_runs(args.out, cfg, runs)
     walls["training runs"] = time.perf_counter() - t0
     print(f"training runs {', '.join(runs)}: {walls['training runs']:.0f} s", flush=True)
     results = {}
@@ -104,7 +108,7 @@ def main(argv: list[str] | None = None) -> None:
         walls[name] = time.perf_counter() - t1
         print(f"\n## {name} ({walls[name]:.0f} s)\n\n{EXPERIMENTS[name].markdown(results[name])}", flush=True)
     if args.experiment == "all":
-        write_summary(args.out, cfg, results, walls)
+        write_summary(args.out, cfg, results, walls, schedule_seconds(records, cfg.workers))
         print(f"\nsummary in {args.out / 'summary.md'}; total {time.perf_counter() - t0:.0f} s")
 
 

@@ -209,6 +209,17 @@ def train_run(out: Path, cfg: Config, run: str, seed: int) -> dict[str, Any]:
     return record
 
 
+def schedule_seconds(records: dict[str, list[dict[str, Any]]], workers: int) -> dict[str, float]:
+    """What the stored runs cost, as measured when each was trained (a reproduction that reuses them takes none of it):
+    the summed process seconds (training and curve evaluations), and the wall time of the longest-first schedule on
+    ``workers`` processes, the order :func:`train_runs` runs them in."""
+    seconds = sorted((r["train_s"] + r["eval_s"] for seeds in records.values() for r in seeds), reverse=True)
+    loads = [0.0] * max(workers, 1)
+    for s in seconds:
+        loads[loads.index(min(loads))] += s
+    return {"process_s": float(sum(seconds)), "schedule_s": max(loads)}
+
+
 def parallel(cfg: Config, fn: Callable[..., Any], tasks: Sequence[tuple[Any, ...]]) -> list[Any]:
     """``[fn(*task) for task in tasks]`` on ``cfg.workers`` processes (one task, e.g. one seed, per process at a time),
     in the order of the tasks."""

@@ -3,7 +3,8 @@ actuator lag (slow: about a minute). Run as a script to print the whole table::
 
     .venv/bin/python tests/test_cartpole_swingup.py
 
-A swing-up succeeds when the episode runs its full 10 s on the rail and ``cos theta > 0.95`` during its whole last 5 s.
+A swing-up succeeds when the episode runs its full 10 s on the rail and ``cos theta > 0.95`` during its whole last 5 s
+(``cartpole_envs.success.held_upright``, the benchmarks' measure too).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 import torch
 
+from cartpole_envs.success import first_upright_time, held_upright
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.evaluation import run_episodes
 
@@ -29,10 +31,8 @@ def swing_up(mode: str, tau: float, horizon: int, n: int = N_STARTS, **settings:
     records = run_episodes(policy, env, n, seed=0, info_keys=("theta",), record_plans=True)
     held, first_up, times = [], [], []
     for r in records:
-        cos = np.cos(r.trace("theta"))
-        held.append(r.length == 200 and not r.terminated and cos[-100:].min() > 0.95)
-        up = np.flatnonzero(cos > 0.95)
-        first_up.append(up[0] * 0.05 if up.size else np.nan)
+        held.append(held_upright(r.trace("theta"), r.length, r.terminated))
+        first_up.append(first_upright_time(r.trace("theta")))
         times += [m.solve_time for m in r.mpc_steps]
     return {
         "success": float(np.mean(held)),
@@ -42,6 +42,15 @@ def swing_up(mode: str, tau: float, horizon: int, n: int = N_STARTS, **settings:
         "step_ms": 1e3 * float(np.mean(times)),
         "step_p95_ms": 1e3 * float(np.percentile(times, 95)),
     }
+
+
+def test_held_upright_needs_the_full_episode_and_the_last_five_seconds_upright() -> None:
+    up, down = [0.0] * 200, [3.0] * 200
+    assert held_upright(down[:100] + up[:100])
+    assert not held_upright(down[:101] + up[:99])
+    assert not held_upright(up[:150])  # short: it left the rail
+    assert not held_upright(up, terminated=True)
+    assert not held_upright(up[:199] + [0.4])  # cos 0.4 = 0.92 < 0.95 at the last step
 
 
 @pytest.mark.slow

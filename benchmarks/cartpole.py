@@ -1,0 +1,505 @@
+"""Cart-pole swing-up: how many env steps DVMPC and SAC need to swing the pole up and hold it.
+
+Learners (``--learners``), each built by ``sb3_dvmpc.zoo.build_model`` from the packaged RL Zoo configs, i.e. exactly
+as ``dvmpc-zoo train`` builds them (the CartPole entries of ``zoo_configs/dvmpc.yml`` and ``zoo_configs/sac.yml``):
+
+* ``dvmpc_dense``: DVMPC (TDMPC roll-outs, N = 40, icnn value with its envelope) on ``CartPole/SwingUp-v0``, 5 seeds,
+  the config's budget (10k steps), a curve point every 1k steps;
+* ``dmpc_sparse``: DVMPC (DMPC roll-outs) on ``CartPole/SwingUpSparse-v0``, 5 seeds, the config's budget (40k), a
+  point every 2k steps;
+* ``sac_dense``: SAC on the dense id, 3 seeds, ``min(10 x dvmpc_dense's budget, 200k)`` = 100k steps, a point every
+  10k; ``sac_sparse`` (the same on the sparse id) is optional and not in the default set.
+
+Every curve point (step 0, the untrained value, included) evaluates the current agent, deterministically, on the same
+fixed starts for every learner: the env's hanging starts of ``reset(seed=s)``, ``s`` in ``1000 ... 1009``, at the
+training env's settings. An episode succeeds when it runs its full 10 s on the rail and ``cos theta > 0.95`` during
+its whole last 5 s (``cartpole_envs.success.held_upright``). A DVMPC point evaluates a copy of the policy (its own
+MPC, same settings, no warm start shared with training). Yardsticks on the same starts: Expert and Naive MPC with the
+dense entry's solver settings (N = 40). Every episode is scored on both rewards (dense and sparse return).
+
+The table gives per learner the final success (pooled over seeds, and per seed), the mean returns, and per seed the
+env steps and the training wall time (evaluations excluded) to first reach 80% and 100% success, with SAC's steps
+over DVMPC's. Each (learner, seed) run is one process (2 workers, one torch thread each) and stores its result in
+``<out dir>/cartpole/<learner>_seed<k>.json`` (``.partial.json`` while it runs); a stored result with the same settings
+is reused, so runs of separate learners can be merged afterwards::
+
+    .venv/bin/python benchmarks/cartpole.py                      # all default learners (about 1.5 h on 2 cores)
+    nice -n 10 .venv/bin/python benchmarks/cartpole.py --learners sac_dense --out benchmarks/results/cartpole_sac.json
+    .venv/bin/python benchmarks/cartpole.py --no-train           # the table from the stored runs only
+    .venv/bin/python benchmarks/cartpole.py --quick --out /tmp/cartpole.json   # smoke test: 1 seed, tiny budgets
+
+It writes ``--out`` (default ``benchmarks/results/cartpole.json``) and PNGs in ``--figures`` (default
+``benchmarks/results/figures/cartpole/``): the success curves, the sparse value surface V(theta, theta_dot) at
+x = x_dot = 0, and theta(t) of one evaluation episode per controller.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+import yaml
+
+from cartpole_envs.rewards import REWARD_FUNCTIONS
+from cartpole_envs.success import held_upright
+from sb3_dvmpc.evaluation import CurveCallback, mpc_policy, run_episode
+from sb3_dvmpc.zoo import build_model, config_path
+
+RESULTS = Path(__file__).resolve().parent / "results" / "cartpole.json"
+DENSE_ID = "cartpole_envs:CartPole/SwingUp-v0"
+SPARSE_ID = "cartpole_envs:CartPole/SwingUpSparse-v0"
+EVAL_SEEDS: tuple[int, ...] = tuple(range(1000, 1010))
+"""Reset seeds of the evaluation starts: far from the training seeds (0 ...), the same for every learner."""
+THRESHOLDS: tuple[float, ...] = (0.8, 1.0)
+"""Success rates whose first crossing the table reports."""
+SAC_CAP = 200_000
+"""SAC's budget is 10x DVMPC's dense budget, at most this."""
+
+
+def config_budget(algo: str, env_id: str) -> int:
+    """``n_timesteps`` of the packaged config entry."""
+    entries = yaml.safe_load(Path(config_path(algo) or "").read_text())
+    return int(entries[env_id.split(":")[-1]]["n_timesteps"])
+
+
+def learner_specs(quick: bool) -> dict[str, dict[str, Any]]:
+    """Every learner's algorithm, env, budget, curve spacing and default seeds (``quick``: a smoke-test size)."""
+    dense_budget = config_budget("dvmpc", DENSE_ID)
+    sac_budget = min(10 * dense_budget, SAC_CAP)
+    specs = {
+        "dvmpc_dense": {"algo": "dvmpc", "env_id": DENSE_ID, "budget": dense_budget, "every": 1000, "seeds": 5},
+        "dmpc_sparse": {"algo": "dvmpc", "env_id": SPARSE_ID, "budget": config_budget("dvmpc", SPARSE_ID),
+                        "every": 2000, "seeds": 5},
+        "sac_dense": {"algo": "sac", "env_id": DENSE_ID, "budget": sac_budget, "every": 10_000, "seeds": 3},
+        "sac_sparse": {"algo": "sac", "env_id": SPARSE_ID, "budget": sac_budget, "every": 10_000, "seeds": 3},
+    }  # fmt: skip
+    if quick:  # a few hundred steps, two curve points; SAC collects in chunks of train_freq = 8, so multiples of 8
+        for spec in specs.values():
+            spec.update(budget=320 if spec["algo"] == "sac" else 400, every=160 if spec["algo"] == "sac" else 200, seeds=1)
+    return specs
+
+
+# ---- evaluation ------------------------------------------------------------------------------------------------------
+
+
+def episode_outcome(record: Any) -> dict[str, Any]:
+    """Success and both returns of one episode (the env's reward is a function of the state after each step, plus the
+    termination penalty, so either reward can be scored on any run)."""
+    states = record.trace("state")
+    penalty = float(record.trace("termination_penalty").sum())
+    x, x_dot, theta, theta_dot = states.T
+    returns = {
+        f"{kind}_return": float(np.sum(REWARD_FUNCTIONS[kind](x, np.cos(theta), np.sin(theta), x_dot, theta_dot)) + penalty)
+        for kind in ("dense", "sparse")
+    }
+    return {
+        "success": held_upright(record.trace("theta"), record.length, record.terminated),
+        "return": record.episode_return,
+        **returns,
+        "length": record.length,
+        "terminated": record.terminated,
+    }
+
+
+def evaluate(agent: Any, env_id: str, env_kwargs: dict[str, Any], seeds: tuple[int, ...], trace: bool = False) -> dict:
+    """Success rate and mean returns of ``agent`` on the evaluation starts; ``trace`` keeps theta(t) of the first."""
+    env = gym.make(env_id, **env_kwargs)
+    episodes, theta = [], None
+    for seed in seeds:
+        record = run_episode(agent, env, seed=seed, info_keys=("theta", "state", "termination_penalty"))
+        episodes.append(episode_outcome(record))
+        if theta is None:
+            theta = record.trace("theta").tolist()
+    env.close()
+    out: dict[str, Any] = {"success": float(np.mean([e["success"] for e in episodes]))}
+    for key in ("return", "dense_return", "sparse_return"):
+        out[key] = float(np.mean([e[key] for e in episodes]))
+    out["episodes"] = [{k: e[k] for k in ("success", "return", "length", "terminated")} for e in episodes]
+    if trace:
+        out["theta"] = theta
+    return out
+
+
+def eval_agent(model: Any) -> Any:
+    """What a curve point evaluates: a copy of an MPC policy (its own solver and warm start), else the model."""
+    policy = mpc_policy(model)
+    return policy.clone() if policy is not None else model
+
+
+def value_surface(policy: Any, n_theta: int = 73, n_rate: int = 41, rate_max: float = 10.0) -> dict[str, Any]:
+    """``V`` over ``(theta, theta_dot)`` with the cart at rest at the centre (and zero force)."""
+    theta = np.linspace(-math.pi, math.pi, n_theta)
+    rate = np.linspace(-rate_max, rate_max, n_rate)
+    tt, rr = np.meshgrid(theta, rate)  # (n_rate, n_theta)
+    zeros = np.zeros_like(tt)
+    obs = np.stack([zeros, np.cos(tt), np.sin(tt), zeros, rr, zeros, zeros], axis=-1)
+    with th.no_grad():
+        values = policy.predict_value(obs).cpu().numpy()
+    return {"theta": theta.tolist(), "theta_dot": rate.tolist(), "V": values.tolist()}
+
+
+# ---- one training run ------------------------------------------------------------------------------------------------
+
+
+def run_file(runs_dir: Path, learner: str, seed: int, partial: bool = False) -> Path:
+    return runs_dir / f"{learner}_seed{seed}{'.partial' if partial else ''}.json"
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Write through a temporary file, so that a reader (or a killed run) never sees half a file."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, default=_json_default))
+    tmp.replace(path)
+
+
+def signature(learner: str, spec: dict[str, Any], env_kwargs: dict[str, Any], eval_seeds: tuple[int, ...]) -> dict:
+    """What a stored run must match to be reused: the learner, its budget, curve, env and evaluation starts, and the
+    config entry it was built from (so that a changed config reruns it)."""
+    entries = yaml.safe_load(Path(config_path(spec["algo"]) or "").read_text())
+    entry = entries[spec["env_id"].split(":")[-1]]
+    return {"learner": learner, "budget": spec["budget"], "every": spec["every"], "env_kwargs": env_kwargs,
+            "eval_seeds": list(eval_seeds), "config_entry": entry}  # fmt: skip
+
+
+def train_seed(learner: str, spec: dict[str, Any], seed: int, env_kwargs: dict[str, Any], runs_dir: str) -> dict:
+    """Train one seed with a success curve, store the result in ``runs_dir`` and return it."""
+    th.set_num_threads(1)  # one process per seed on a shared machine
+    eval_seeds = tuple(spec["eval_seeds"])
+    sig = signature(learner, spec, env_kwargs, eval_seeds)
+    partial_path = run_file(Path(runs_dir), learner, seed, partial=True)
+    with tempfile.TemporaryDirectory() as log_folder:  # RL Zoo's monitor files and config copy: not results
+        model = build_model(spec["algo"], spec["env_id"], log_folder, seed=seed, env_kwargs=env_kwargs or None)
+        policy = mpc_policy(model)
+        untrained = value_surface(policy) if policy is not None else None
+
+        def point(m: Any) -> dict[str, Any]:
+            entry = evaluate(eval_agent(m), spec["env_id"], env_kwargs, eval_seeds, trace=True)
+            done = [{k: v for k, v in p.items() if k != "theta"} for p in curve.points]
+            write_json(partial_path, {"signature": sig, "seed": seed, "complete": False,
+                                      "curve": [*done, {"steps": m.num_timesteps, **entry}]})  # fmt: skip
+            return entry
+
+        curve = CurveCallback(spec["every"], point, at_start=True, timed=True)
+        t0 = time.perf_counter()
+        model.learn(spec["budget"], callback=curve)
+        wall = time.perf_counter() - t0
+        if curve.points[-1]["steps"] != model.num_timesteps:  # the budget is not a multiple of the spacing
+            curve.points.append({"steps": model.num_timesteps, **point(model), "train_s": wall - curve.eval_time})
+    result = finish_run(sig, seed, model, curve, wall, untrained)
+    write_json(run_file(Path(runs_dir), learner, seed), result)
+    partial_path.unlink(missing_ok=True)
+    return result
+
+
+def finish_run(sig: dict, seed: int, model: Any, curve: CurveCallback, wall: float, untrained: dict | None) -> dict:
+    """A run's stored result: the curve (theta(t) kept for the last point only), times, and the value surfaces."""
+    final_theta = curve.points[-1].get("theta")
+    points = [{k: v for k, v in p.items() if k != "theta"} for p in curve.points]
+    policy = mpc_policy(model)
+    result: dict[str, Any] = {
+        "signature": sig,
+        "seed": seed,
+        "complete": True,
+        "env_steps": int(model.num_timesteps),
+        "train_wall_s": wall - curve.eval_time,
+        "eval_wall_s": curve.eval_time,
+        "curve": points,
+        "final": points[-1],
+        "final_theta": final_theta,
+    }
+    if policy is not None:
+        result["value_surface"] = {"untrained": untrained, "final": value_surface(policy)}
+        result["train_mpc_failures"] = int(policy.solver.n_failures)
+    return result
+
+
+def yardsticks(env_kwargs: dict[str, Any], eval_seeds: tuple[int, ...], runs_dir: str) -> dict[str, Any]:
+    """Expert and Naive MPC on the evaluation starts, with the dense entry's solver settings (an untrained model's
+    policy in another mode: the same horizon, QP solver, SQP iterations and warm start)."""
+    th.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as log_folder:
+        model = build_model("dvmpc", DENSE_ID, log_folder, seed=0, env_kwargs=env_kwargs or None)
+    out = {}
+    for mode in ("expert", "naive"):
+        t0 = time.perf_counter()
+        out[mode] = evaluate(model.policy.clone(mode), DENSE_ID, env_kwargs, eval_seeds, trace=True)
+        out[mode]["eval_wall_s"] = time.perf_counter() - t0
+    out["solver"] = {k: model.policy._get_constructor_parameters().get(k) for k in ("horizon", "qp_solver", "sqp_iterations")}
+    out["signature"] = {"env_kwargs": env_kwargs, "eval_seeds": list(eval_seeds)}
+    write_json(Path(runs_dir) / "yardsticks.json", out)
+    return out
+
+
+def stored(path: Path, sig: dict) -> dict | None:
+    """A stored result with this signature, or ``None``."""
+    if not path.exists():
+        return None
+    data = json.loads(path.read_text())
+    return data if data.get("signature") == json.loads(json.dumps(sig, default=_json_default)) else None
+
+
+# ---- summary ---------------------------------------------------------------------------------------------------------
+
+
+def first_reach(curve: list[dict[str, Any]], threshold: float, key: str, score: str = "success") -> float | None:
+    """``key`` (steps or train_s) of the first curve point whose ``score`` is >= threshold (``None``: never)."""
+    for p in curve:
+        if p[score] >= threshold - 1e-9:
+            return p[key]
+    return None
+
+
+def summarise(spec: dict[str, Any], runs: list[dict[str, Any]], expert_return: float | None) -> dict[str, Any]:
+    """Final success pooled and per seed, mean returns, and per seed the first crossings of each threshold and of
+    Expert MPC's dense return (a target that the untrained DVMPC does not meet, unlike the success rates)."""
+    finals = [r["curve"][-1] for r in runs]
+    pooled = [e["success"] for f in finals for e in f["episodes"]]
+    out: dict[str, Any] = {
+        "seeds": [r["seed"] for r in runs],
+        "complete": [r.get("complete", False) for r in runs],
+        "budget": spec["budget"],
+        "final_steps": [f["steps"] for f in finals],
+        "final_success": float(np.mean(pooled)) if pooled else float("nan"),
+        "final_success_per_seed": [f["success"] for f in finals],
+        "mean_return": float(np.mean([f["return"] for f in finals])),
+        "mean_dense_return": float(np.mean([f["dense_return"] for f in finals])),
+        "mean_sparse_return": float(np.mean([f["sparse_return"] for f in finals])),
+        "untrained_success": float(np.mean([r["curve"][0]["success"] for r in runs])),
+        "train_wall_s": [r.get("train_wall_s") for r in runs],
+    }
+    for thr in THRESHOLDS:
+        pct = int(round(100 * thr))
+        out[f"steps_to_{pct}"] = [first_reach(r["curve"], thr, "steps") for r in runs]
+        out[f"train_s_to_{pct}"] = [first_reach(r["curve"], thr, "train_s") for r in runs]
+    if expert_return is not None:
+        out["expert_dense_return"] = expert_return
+        out["steps_to_expert_return"] = [first_reach(r["curve"], expert_return, "steps", "dense_return") for r in runs]
+    return out
+
+
+def step_ratio(sac: dict[str, Any] | None, dvmpc: dict[str, Any] | None, target: str) -> dict[str, Any] | None:
+    """SAC's mean steps to a target (``"80"``, ``"100"`` % success, ``"expert_return"``) over DVMPC's, when every
+    seed of both reached it (no ratio, but a note, when DVMPC needed no training at all: it is there at step 0)."""
+    if sac is None or dvmpc is None or f"steps_to_{target}" not in sac:
+        return None
+    s, d = sac[f"steps_to_{target}"], dvmpc[f"steps_to_{target}"]
+    if not s or not d or None in s or None in d:
+        return {"sac_steps": s, "dvmpc_steps": d, "ratio": None, "note": "not reached by every seed of both"}
+    sm, dm = float(np.mean(s)), float(np.mean(d))
+    if dm == 0:
+        return {"sac_steps": s, "dvmpc_steps": d, "ratio": None, "note": "DVMPC is there at step 0: infinite"}
+    return {"sac_steps": s, "dvmpc_steps": d, "ratio": sm / dm}
+
+
+def _fmt_reach(values: list[Any], budget: int, unit: str = "", never: str = "") -> str:
+    return ", ".join(f"> {budget}{' ' + never if never else ''}" if v is None else f"{v:.0f}{unit}" for v in values)
+
+
+def print_table(summaries: dict[str, dict], yard: dict[str, Any] | None, ratios: dict[str, Any], n_starts: int) -> None:
+    print(f"\nCart-pole swing-up: success = full 10 s on the rail and cos theta > 0.95 over the last 5 s, "
+          f"on {n_starts} fixed hanging starts")  # fmt: skip
+    print(f"{'learner':12s} {'seeds':>5s} {'budget':>7s} {'success':>8s} {'per seed':24s} {'return':>8s} "
+          f"{'dense R':>8s} {'sparse R':>8s} {'step-0':>6s}")  # fmt: skip
+    for name, s in summaries.items():
+        per_seed = " ".join(f"{v:.1f}" for v in s["final_success_per_seed"])
+        budget = f"{s['budget']}" + ("" if all(s["complete"]) else "*")
+        print(f"{name:12s} {len(s['seeds']):5d} {budget:>7s} {s['final_success']:8.0%} {per_seed:24s} "
+              f"{s['mean_return']:8.1f} {s['mean_dense_return']:8.1f} {s['mean_sparse_return']:8.1f} "
+              f"{s['untrained_success']:6.0%}")  # fmt: skip
+    for name, s in summaries.items():
+        for pct in (int(round(100 * t)) for t in THRESHOLDS):
+            print(f"  {name:12s} to {pct:3d}%: steps [{_fmt_reach(s[f'steps_to_{pct}'], s['budget'])}]   "
+                  f"train wall [{_fmt_reach(s[f'train_s_to_{pct}'], s['budget'], ' s', 'steps')}]")  # fmt: skip
+    for name, s in summaries.items():
+        if "steps_to_expert_return" in s:
+            print(f"  {name:12s} to Expert's dense return {s['expert_dense_return']:.1f}: "
+                  f"steps [{_fmt_reach(s['steps_to_expert_return'], s['budget'])}]")  # fmt: skip
+    if yard:
+        for mode in ("expert", "naive"):
+            y = yard[mode]
+            print(f"  yardstick {mode:7s} (N = {yard['solver']['horizon']}): success {y['success']:.0%}, "
+                  f"dense R {y['dense_return']:.1f}, sparse R {y['sparse_return']:.1f}")  # fmt: skip
+    for key, r in ratios.items():
+        if r is not None:
+            ratio = r.get("note", "n/a") if r["ratio"] is None else f"{r['ratio']:.1f}x"
+            print(f"  {key}: SAC/DVMPC steps = {ratio} (SAC {r['sac_steps']}, DVMPC {r['dvmpc_steps']})")
+    if any(not all(s["complete"]) for s in summaries.values()):
+        print("  * some runs are partial: their last curve point stands for the final one")
+
+
+# ---- figures ---------------------------------------------------------------------------------------------------------
+
+
+def plot_curves(all_runs: dict[str, list[dict[str, Any]]], folder: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for i, (name, runs) in enumerate(all_runs.items()):
+        color = f"C{i}"
+        for r in runs:
+            ax.plot([p["steps"] for p in r["curve"]], [p["success"] for p in r["curve"]], color=color, alpha=0.3, lw=0.8)
+        n = min(len(r["curve"]) for r in runs)
+        mean = np.mean([[p["success"] for p in r["curve"][:n]] for r in runs], axis=0)
+        ax.plot([p["steps"] for p in runs[0]["curve"][:n]], mean, color=color, lw=2, marker="o", ms=3, label=name)
+    ax.set_xscale("symlog", linthresh=1000)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("success rate (10 hanging starts)")
+    ax.set_ylim(-0.05, 1.05)
+    ax.axhline(0.8, color="gray", ls=":", lw=1)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(folder / "success_curves.png", dpi=120)
+    plt.close(fig)
+
+
+def plot_value_surface(run: dict[str, Any], name: str, folder: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    surfaces = run["value_surface"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, (label, s) in zip(axes, [("untrained", surfaces["untrained"]), ("final", surfaces["final"])], strict=True):
+        image = ax.contourf(s["theta"], s["theta_dot"], np.array(s["V"]), levels=30, cmap="viridis")
+        fig.colorbar(image, ax=ax, label="V")
+        ax.set_xlabel("theta (rad, 0 upright)")
+        ax.set_ylabel("theta_dot (rad/s)")
+        ax.set_title(f"{name} seed {run['seed']}: {label} V at x = x_dot = 0")
+    fig.tight_layout()
+    fig.savefig(folder / f"value_surface_{name}.png", dpi=120)
+    plt.close(fig)
+
+
+def plot_traces(traces: dict[str, list[float]], folder: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for name, theta in traces.items():
+        t = 0.05 * np.arange(1, len(theta) + 1)
+        ax.plot(t, np.cos(theta), label=name, lw=1.2)
+    ax.axhline(0.95, color="gray", ls=":", lw=1)
+    ax.axvspan(5, 10, color="gray", alpha=0.1)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("cos theta (1 upright)")
+    ax.set_title(f"evaluation start reset(seed={EVAL_SEEDS[0]}), final agents of seed 0")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(folder / "theta_traces.png", dpi=120)
+    plt.close(fig)
+
+
+def plot_all(all_runs: dict[str, list[dict[str, Any]]], yard: dict[str, Any] | None, folder: Path) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    plot_curves(all_runs, folder)
+    for name, runs in all_runs.items():
+        if runs and "value_surface" in runs[0]:
+            plot_value_surface(runs[0], name, folder)
+    traces = {m: yard[m]["theta"] for m in ("expert", "naive")} if yard else {}
+    traces |= {name: runs[0]["final_theta"] for name, runs in all_runs.items() if runs[0].get("final_theta")}
+    plot_traces(traces, folder)
+
+
+# ---- main ------------------------------------------------------------------------------------------------------------
+
+
+def run_all(args: argparse.Namespace, specs: dict[str, dict[str, Any]], runs_dir: Path) -> tuple[dict, dict | None]:
+    """Every (learner, seed) not stored yet, and the yardsticks, on ``--workers`` processes; SAC first (the longest)."""
+    env_kwargs: dict[str, Any] = json.loads(args.env_kwargs)
+    jobs = [(name, seed) for name in sorted(args.learners, key=lambda n: specs[n]["algo"] != "sac")
+            for seed in range(args.seeds or specs[name]["seeds"])]  # fmt: skip
+    results: dict[str, dict[int, dict]] = {name: {} for name in args.learners}
+    yard = stored(runs_dir / "yardsticks.json", {"env_kwargs": env_kwargs, "eval_seeds": list(specs["eval_seeds"])})
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        futures = {}
+        for name, seed in jobs:
+            sig = signature(name, specs[name], env_kwargs, specs["eval_seeds"])
+            done = stored(run_file(runs_dir, name, seed), sig)
+            if done is not None:
+                results[name][seed] = done
+            elif args.no_train:
+                part = stored(run_file(runs_dir, name, seed, partial=True), sig)
+                if part is not None:
+                    results[name][seed] = part
+            else:
+                spec = {**specs[name], "eval_seeds": specs["eval_seeds"]}
+                futures[(name, seed)] = pool.submit(train_seed, name, spec, seed, env_kwargs, str(runs_dir))
+        yard_future = None if (yard is not None or args.no_train) else pool.submit(
+            yardsticks, env_kwargs, specs["eval_seeds"], str(runs_dir))  # fmt: skip
+        for (name, seed), future in futures.items():
+            results[name][seed] = future.result()
+            print(f"  {name} seed {seed}: final success {results[name][seed]['final']['success']:.0%}", flush=True)
+        if yard_future is not None:
+            yard = yard_future.result()
+    return {name: [r[s] for s in sorted(r)] for name, r in results.items() if r}, yard
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--learners", nargs="+", default=["dvmpc_dense", "dmpc_sparse", "sac_dense"],
+                        choices=["dvmpc_dense", "dmpc_sparse", "sac_dense", "sac_sparse"])  # fmt: skip
+    parser.add_argument("--seeds", type=int, default=None, help="seeds per learner (default: 5 DVMPC, 3 SAC)")
+    parser.add_argument("--quick", action="store_true", help="smoke test: 1 seed, a few hundred steps, 2 starts")
+    parser.add_argument("--no-train", action="store_true", help="only the stored runs (partial ones included)")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    parser.add_argument("--env-kwargs", default="{}", help="JSON env arguments, e.g. '{\"force_time_constant\": 0.1}'")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"the JSON (default {RESULTS.name}, or cartpole_quick.json with --quick, in {RESULTS.parent}); "
+                        "the runs are stored in <its folder>/cartpole/ (cartpole_quick/ with --quick)")  # fmt: skip
+    parser.add_argument("--figures", type=Path, default=None,
+                        help="PNG folder (default <out folder>/figures/cartpole, and a sub-folder named as the JSON "
+                        "unless that is cartpole.json)")  # fmt: skip
+    args = parser.parse_args(argv)
+    if args.out is None:  # a smoke test must not overwrite the real results
+        args.out = RESULTS.with_name("cartpole_quick.json") if args.quick else RESULTS
+    if args.figures is None:
+        args.figures = args.out.parent / "figures" / "cartpole"
+        args.figures = args.figures if args.out.stem == "cartpole" else args.figures / args.out.stem
+    specs: dict[str, Any] = learner_specs(args.quick)
+    specs["eval_seeds"] = EVAL_SEEDS[:2] if args.quick else EVAL_SEEDS
+    runs_dir = args.out.parent / ("cartpole_quick" if args.quick else "cartpole")
+    runs_dir.mkdir(parents=True, exist_ok=True)
+
+    t0 = time.perf_counter()
+    all_runs, yard = run_all(args, specs, runs_dir)
+    wall = time.perf_counter() - t0
+    expert_return = yard["expert"]["dense_return"] if yard else None
+    summaries = {name: summarise(specs[name], runs, expert_return) for name, runs in all_runs.items()}
+    ratios = {f"{kind} to {target}": step_ratio(summaries.get(f"sac_{kind}"), summaries.get(dv), target)
+              for kind, dv in (("dense", "dvmpc_dense"), ("sparse", "dmpc_sparse"))
+              for target in [f"{int(round(100 * t))}" for t in THRESHOLDS] + ["expert_return"]}  # fmt: skip
+    print_table(summaries, yard, ratios, len(specs["eval_seeds"]))
+    print(f"  benchmark wall {wall:.0f} s on {args.workers} workers (stored runs reused)")
+    command = " ".join([".venv/bin/python benchmarks/cartpole.py", *(argv if argv is not None else sys.argv[1:])])
+    config = {"command": command, "eval_seeds": list(specs["eval_seeds"]), "env_kwargs": json.loads(args.env_kwargs),
+              "learners": {n: specs[n] for n in all_runs}, "thresholds": list(THRESHOLDS)}  # fmt: skip
+    # The per-seed records (curves, value surfaces) stay in their own files; this JSON names them rather than copy them.
+    run_files = {name: [str(run_file(runs_dir, name, r["seed"]).relative_to(args.out.parent)) for r in runs]
+                 for name, runs in all_runs.items()}  # fmt: skip
+    data = {"config": config, "summary": summaries, "ratios": ratios, "yardsticks": yard,
+            "runs": run_files, "benchmark_wall_s": wall}  # fmt: skip
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(data, indent=1, default=_json_default))
+    if all_runs:
+        plot_all(all_runs, yard, args.figures)
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(type(x))
+
+
+if __name__ == "__main__":
+    main()

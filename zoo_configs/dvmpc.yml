@@ -79,12 +79,10 @@ UGV/PathTrackingSparse-v0:
 
 # Cart-pole swing-up (cartpole_envs, dt = 0.05 s, 200-step episodes), the project's second robot. The UGV's settings,
 # re-timed: the same discount and n-step span per second (gamma 0.99 and n = 20 at 0.05 s are 0.98 and 10 at 0.1 s),
-# and a horizon that swings the pole up on its own (N = 40, 2 s: Expert MPC swings up from every hanging start at
-# tau = 0 and 0.1 s, Naive MPC from most at tau = 0, and so do the untrained TDMPC and the untrained sparse DMPC here at
-# tau = 0; tests/test_cartpole_swingup.py), since a 5-step horizon cannot see past the first push and the untrained
-# value knows nothing of pumping. The warm-start tolerance is wider than the UGV's: with a lagged actuator the pole's
-# rate leaves the nominal prediction by more than 0.2 rad/s in some steps (3% of Expert's at tau = 0.1 s), which would
-# then cold-start from a zero-force guess.
+# and a 2 s horizon (N = 40), long enough to plan the pumping, since a 5-step horizon cannot see past the first push and
+# the untrained value knows nothing of pumping. The warm-start tolerance is wider than the UGV's because a lagged
+# actuator moves the pole's rate off the nominal prediction, which would otherwise cold-start from a zero-force guess.
+# The measured swing-up rates are in the README (A second robot).
 CartPole/SwingUp-v0:
   n_timesteps: 10000           # env steps: 50 episodes of 10 s
   policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target

@@ -28,9 +28,9 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from dvmpc_experiments.evaluation import baseline_policy
 from sb3_dvmpc.evaluation import run_episode
 from ugv_envs.prediction import UGVPredictionModel
-from ugv_experiments.evaluation import baseline_policy
 
 PATHS = ("straight", "curves", "tight_turn", "figure_eight")
 TAUS = (0.0, 0.2, 0.6, 0.8)

@@ -20,10 +20,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from dvmpc_experiments.evaluation import ENV_IDS, EVAL_PATHS, EvalEpisode, baseline_policy, episode_scores, evaluate
+from dvmpc_experiments.plotting import plot_lateral, plot_paths, plot_value
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.policies import DEFAULT_HORIZON
-from ugv_experiments.evaluation import ENV_IDS, EVAL_PATHS, EvalEpisode, baseline_policy, episode_scores, evaluate
-from ugv_experiments.plotting import plot_lateral, plot_paths, plot_value
 
 CONTROLLERS: dict[str, dict[str, Any]] = {
     "naive": {"mode": "naive"},

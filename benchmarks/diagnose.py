@@ -30,9 +30,9 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
+from dvmpc_experiments.evaluation import BOX, ENV_IDS, EVAL_PATHS, EvalEpisode, drive
+from dvmpc_experiments.plotting import control_point, plot_value, pyplot
 from sb3_dvmpc import DVMPC
-from ugv_experiments.evaluation import BOX, ENV_IDS, EVAL_PATHS, EvalEpisode, drive
-from ugv_experiments.plotting import control_point, plot_value, pyplot
 
 plt = pyplot()
 

@@ -1,7 +1,7 @@
 """Learning benchmark: does DVMPC learn to track? (targets 1-4, over several seeds).
 
 Trains DVMPC on ``path="random"`` for each seed, then evaluates the learned value in the requested actor modes on the
-evaluation set of ``ugv_experiments.evaluation`` (three paths, fixed and seeded spread starts), next to Naive and
+evaluation set of ``dvmpc_experiments.evaluation`` (three paths, fixed and seeded spread starts), next to Naive and
 Expert MPC driven on the same episodes. Prints the score ``(R - R_naive) / (R_expert - R_naive)``, the return per
 episode, terminations, wall time and env steps as mean and spread over the seeds, and merges the run into
 ``benchmarks/results/learning.json`` under its ``--tag``.
@@ -38,10 +38,10 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.noise import NormalActionNoise
 
+from dvmpc_experiments.evaluation import ENV_IDS, EVAL_PATHS, baseline_policy, episode_scores, eval_episodes, evaluate
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.evaluation import CurveCallback
 from sb3_dvmpc.policies import DEFAULT_HORIZON
-from ugv_experiments.evaluation import ENV_IDS, EVAL_PATHS, baseline_policy, episode_scores, eval_episodes, evaluate
 
 RESULTS = Path(__file__).resolve().parent / "results" / "learning.json"
 

@@ -10,7 +10,7 @@ It separates the value's formulation from its learning. For each seed:
    returns (Adam, MSE plus the package's weight decay, no bootstrapping, no RL noise), 80% of the episodes for
    fitting and 20% held out for the fit error.
 3. The fitted value goes into the MPC as TDMPC and DMPC at every horizon in ``--horizons``, next to Naive and Expert
-   at the same horizon, on the evaluation set of ``ugv_experiments.evaluation`` (three paths, fixed and seeded spread
+   at the same horizon, on the evaluation set of ``dvmpc_experiments.evaluation`` (three paths, fixed and seeded spread
    starts, tau 0.6).
 
 Scores are ``(R - R_naive) / (R_expert - R_naive)``: against the default Naive and Expert (N = 20), and against
@@ -37,9 +37,9 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
+from dvmpc_experiments.evaluation import ENV_IDS, baseline_policy, episode_scores, eval_episodes, evaluate
 from sb3_dvmpc import DVMPC, MpcPolicy
 from sb3_dvmpc.evaluation import run_episode
-from ugv_experiments.evaluation import ENV_IDS, baseline_policy, episode_scores, eval_episodes, evaluate
 
 RESULTS = Path(__file__).resolve().parent / "results" / "oracle_value.json"
 

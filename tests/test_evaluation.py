@@ -11,10 +11,10 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from dvmpc_experiments.evaluation import baseline_policy
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.evaluation import CurveCallback, StepData, run_episode, run_episodes
 from sb3_dvmpc.mpc.value import flat_parameters
-from ugv_experiments.evaluation import baseline_policy
 
 HORIZON = 5
 

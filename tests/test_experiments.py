@@ -1,4 +1,4 @@
-"""The UGV experiments (``ugv_experiments``): their pieces on hand-computed values, and the whole quick reproduction."""
+"""The experiments (``dvmpc_experiments``): their pieces on hand-computed values, and the whole quick reproduction."""
 
 from __future__ import annotations
 
@@ -14,14 +14,14 @@ import pytest
 import yaml
 from stable_baselines3.common.vec_env import VecNormalize
 
+from dvmpc_experiments.config import TAUS, make_config
+from dvmpc_experiments.evaluation import episode_scores, episode_summary
+from dvmpc_experiments.mismatch import heading_wraps
+from dvmpc_experiments.runs import build_model_free, schedule_seconds
+from dvmpc_experiments.sample_efficiency import first_reach, thresholds
 from sb3_dvmpc.evaluation import EpisodeRecord
-from ugv_experiments.config import TAUS, make_config
-from ugv_experiments.evaluation import episode_scores, episode_summary
-from ugv_experiments.mismatch import heading_wraps
-from ugv_experiments.runs import build_model_free, schedule_seconds
-from ugv_experiments.sample_efficiency import first_reach, thresholds
 
-EXPERIMENTS = ("mismatch", "training", "paths", "sample-efficiency")
+EXPERIMENTS = ("mismatch", "training", "paths", "sample-efficiency", "cartpole")
 
 
 def test_heading_wraps_count_the_passes_through_pi() -> None:
@@ -85,7 +85,7 @@ def test_schedule_seconds_by_hand() -> None:
 
 def _quick(args: list[str], out: Path) -> subprocess.CompletedProcess[str]:
     proc = subprocess.run(
-        [sys.executable, "-m", "ugv_experiments", *args, "--quick", "--out", str(out)],
+        [sys.executable, "-m", "dvmpc_experiments", *args, "--quick", "--out", str(out)],
         capture_output=True, text=True, timeout=600, env={**os.environ, "MPLBACKEND": "Agg"},
     )  # fmt: skip
     assert proc.returncode == 0, f"{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
@@ -119,6 +119,7 @@ def test_the_quick_reproduction_writes_every_experiment(tmp_path: Path) -> None:
     assert [s["curve"]["steps"] for s in training["runs"].values()] == [[0, 150, 300]] * 2
     summary = (tmp_path / "summary.md").read_text()
     assert all(f"| {name} |" in summary for name in ("Naive", "Expert", "TDMPC", "DMPC", "sparse DMPC", "SAC"))
+    assert all(f"| {name} |" in summary for name in ("dvmpc_dense", "dmpc_sparse", "sac_dense"))  # the second robot
     cost = json.loads((tmp_path / "summary.json").read_text())["training_runs"]
     assert 0 < cost["schedule_s"] <= cost["process_s"]
 

@@ -1,5 +1,5 @@
 """Properties of the packages' source: ``sb3_dvmpc`` stays robot-agnostic, the robot packages ``ugv_envs`` and
-``cartpole_envs`` know no algorithm (the experiments that use both live in ``ugv_experiments``)."""
+``cartpole_envs`` know no algorithm (the experiments that use both live in ``dvmpc_experiments``)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import sb3_dvmpc
 import ugv_envs
 
 SOURCES = sorted(Path(sb3_dvmpc.__file__).parent.rglob("*.py"))
-ENV_PACKAGES = ("ugv_envs", "cartpole_envs", "ugv_experiments")
+ENV_PACKAGES = ("ugv_envs", "cartpole_envs", "dvmpc_experiments")
 ENV_SOURCES = sorted(p for pkg in (ugv_envs, cartpole_envs) for p in Path(pkg.__file__).parent.rglob("*.py"))
-ALGORITHM_PACKAGES = ("sb3_dvmpc", "stable_baselines3", "ugv_experiments")
+ALGORITHM_PACKAGES = ("sb3_dvmpc", "stable_baselines3", "dvmpc_experiments")
 
 
 def _docstrings(tree: ast.AST) -> set[int]:

@@ -1,4 +1,4 @@
-"""The swing-up task's success measure, shared by the tests and the benchmarks (``benchmarks/cartpole.py``).
+"""The swing-up task's success measure, shared by the tests and the experiment (``dvmpc_experiments.cartpole``).
 
 A swing-up succeeds when the episode runs its full length on the rail (not terminated) and the pole stays near
 upright, ``cos theta > 0.95`` (within 18.2 degrees, the sparse reward's angle), during its whole last 5 s. Passing

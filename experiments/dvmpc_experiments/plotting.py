@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from ugv_experiments.evaluation import BOX, EVAL_PATHS
+from dvmpc_experiments.evaluation import BOX, EVAL_PATHS
 
 _COLORS: dict[str, str] = {
     "naive": "tab:red",

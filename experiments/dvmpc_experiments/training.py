@@ -14,11 +14,11 @@ from typing import Any
 
 import numpy as np
 
+from dvmpc_experiments import plotting
+from dvmpc_experiments.config import Config
+from dvmpc_experiments.report import mean_std, table, write
+from dvmpc_experiments.runs import curve_arrays, parallel, records_of, run_files, yardstick_returns
 from sb3_dvmpc import DVMPC
-from ugv_experiments import plotting
-from ugv_experiments.config import Config
-from ugv_experiments.report import mean_std, table, write
-from ugv_experiments.runs import curve_arrays, parallel, records_of, run_files, yardstick_returns
 
 NAME = "training"
 RUNS: tuple[str, ...] = ("dvmpc", "dvmpc_sparse")

@@ -93,6 +93,8 @@ class Config:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Arguments of every training and evaluation env (quick: 5 s episodes)."""
     workers: int = 2
+    seeds: int | None = None
+    """``--seeds``, for experiments that keep their own runs (cart-pole); ``None``: each learner's default."""
     taus: tuple[float, ...] = TAUS
     train_tau: float = TRAIN_TAU
 
@@ -117,9 +119,9 @@ def make_config(quick: bool = False, seeds: int | None = None, workers: int | No
     workers = workers if workers is not None else min(2, os.cpu_count() or 1)
     if not quick:
         runs = full_runs() if seeds is None else full_runs(seeds, seeds)
-        return Config(runs, workers=workers)
+        return Config(runs, workers=workers, seeds=seeds)
     runs = {
         name: replace(spec, steps=300, eval_every=150, seeds=seeds or 1, hyperparams=QUICK_HYPERPARAMS.get(name, ()))
         for name, spec in full_runs().items()
     }
-    return Config(runs, quick=True, n_spread=0, env_kwargs={"episode_duration": 5.0}, workers=workers)
+    return Config(runs, quick=True, n_spread=0, env_kwargs={"episode_duration": 5.0}, workers=workers, seeds=seeds)

@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from ugv_experiments import plotting
-from ugv_experiments.config import Config
-from ugv_experiments.report import table, write
-from ugv_experiments.runs import curve_arrays, parallel, records_of, yardstick_returns
+from dvmpc_experiments import plotting
+from dvmpc_experiments.config import Config
+from dvmpc_experiments.report import table, write
+from dvmpc_experiments.runs import curve_arrays, parallel, records_of, yardstick_returns
 
 NAME = "sample-efficiency"
 LEARNERS: dict[str, str] = {"TDMPC": "dvmpc", "DMPC": "dvmpc", "SAC": "sac", "TD3": "td3", "PPO": "ppo"}

@@ -1,7 +1,7 @@
 """Model mismatch (the paper's Figure 2): return and lateral RMSE against the plant's turning lag tau.
 
 Naive, Expert, TDMPC, DMPC, sparse DMPC and SAC (the learned ones trained at tau = 0.6) drive the evaluation set on the
-dense reward at every tau of :data:`~ugv_experiments.config.TAUS`; every MPC's model assumes tau = 0. Per controller
+dense reward at every tau of :data:`~dvmpc_experiments.config.TAUS`; every MPC's model assumes tau = 0. Per controller
 and tau: the mean return over the set and its lateral RMSE (each as mean and spread over seeds), the score against
 Naive and Expert at the same tau, the episodes that left the track and those that looped (the heading error wrapped
 through +-pi), and the first tau at which each happened.
@@ -15,11 +15,11 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from ugv_experiments import plotting
-from ugv_experiments.config import Config
-from ugv_experiments.evaluation import TRACKING_KEYS, drive, episode_scores, episode_summary, eval_episodes
-from ugv_experiments.report import mean_std, table, write
-from ugv_experiments.runs import load_agent, parallel, seeds_of
+from dvmpc_experiments import plotting
+from dvmpc_experiments.config import Config
+from dvmpc_experiments.evaluation import TRACKING_KEYS, drive, episode_scores, episode_summary, eval_episodes
+from dvmpc_experiments.report import mean_std, table, write
+from dvmpc_experiments.runs import load_agent, parallel, seeds_of
 
 NAME = "mismatch"
 CONTROLLER_NAMES: tuple[str, ...] = ("Naive", "Expert", "TDMPC", "DMPC", "sparse DMPC", "SAC")

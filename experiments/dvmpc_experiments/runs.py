@@ -1,6 +1,6 @@
 """Training runs and the agents of the evaluated controllers.
 
-A run (:class:`~ugv_experiments.config.RunSpec`) trains one seed of DVMPC (the package's defaults, TDMPC roll-outs on
+A run (:class:`~dvmpc_experiments.config.RunSpec`) trains one seed of DVMPC (the package's defaults, TDMPC roll-outs on
 the dense reward, DMPC roll-outs on the sparse one) or of a model-free baseline (SB3, built by RL Zoo's
 ``ExperimentManager`` from the packaged config ``zoo_configs/<algo>.yml``), on random paths at the training tau, with a
 learning curve on the evaluation set. Every seed is stored under ``OUT/runs/`` (the model, and a JSON record with its
@@ -26,10 +26,10 @@ from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
+from dvmpc_experiments.config import CONTROLLERS, Config, RunSpec
+from dvmpc_experiments.evaluation import ENV_IDS, EnvWrapper, baseline_policy, eval_episodes, evaluate
 from sb3_dvmpc import DVMPC, zoo
 from sb3_dvmpc.evaluation import CurveCallback
-from ugv_experiments.config import CONTROLLERS, Config, RunSpec
-from ugv_experiments.evaluation import ENV_IDS, EnvWrapper, baseline_policy, eval_episodes, evaluate
 
 MODEL_FREE_CLASSES: dict[str, type[BaseAlgorithm]] = {"sac": SAC, "td3": TD3, "ppo": PPO}
 STEP_COST: dict[str, float] = {"dvmpc": 7.0, "sac": 20.0, "td3": 20.0, "ppo": 1.0}
@@ -53,7 +53,7 @@ def build_model_free(
     ``dvmpc-zoo train`` builds it.
 
     :param algo: ``"sac"``, ``"td3"`` or ``"ppo"``
-    :param reward: ``"dense"`` or ``"sparse"``: the env id of :data:`~ugv_experiments.evaluation.ENV_IDS`
+    :param reward: ``"dense"`` or ``"sparse"``: the env id of :data:`~dvmpc_experiments.evaluation.ENV_IDS`
     :param seed: the model's and the envs' seed
     :param env_kwargs: arguments of the training env
     :param log_folder: RL Zoo's log folder (its monitor files and the ``config.yml`` of the run)
@@ -88,7 +88,7 @@ def yardstick(mode: str, tau: float) -> Any:
 
 
 def agent_of(name: str, model: Any = None, statistics: bytes | None = None, tau: float = 0.6) -> Agent:
-    """The agent of controller ``name`` (:data:`~ugv_experiments.config.CONTROLLERS`) from a trained ``model``: DVMPC's
+    """The agent of controller ``name`` (:data:`~dvmpc_experiments.config.CONTROLLERS`) from a trained ``model``: DVMPC's
     value in the controller's MPC mode (a copy, so that training is untouched), or the model-free model itself."""
     controller = CONTROLLERS[name]
     if controller.run is None:

@@ -1,7 +1,10 @@
-"""Cart-pole swing-up: how many env steps DVMPC and SAC need to swing the pole up and hold it.
+"""Cart-pole swing-up, the second robot: how many env steps DVMPC and SAC need to swing the pole up and hold it.
 
-Learners (``--learners``), each built by ``sb3_dvmpc.zoo.build_model`` from the packaged RL Zoo configs, i.e. exactly
-as ``dvmpc-zoo train`` builds them (the CartPole entries of ``zoo_configs/dvmpc.yml`` and ``zoo_configs/sac.yml``):
+``python -m dvmpc_experiments cartpole`` (also part of ``all``); ``python -m dvmpc_experiments.cartpole`` adds the
+options of this experiment alone (``--learners``, ``--env-kwargs``, ``--no-train``).
+
+Learners, each built by ``sb3_dvmpc.zoo.build_model`` from the packaged RL Zoo configs, i.e. exactly as ``dvmpc-zoo
+train`` builds them (the CartPole entries of ``zoo_configs/dvmpc.yml`` and ``zoo_configs/sac.yml``):
 
 * ``dvmpc_dense``: DVMPC (TDMPC roll-outs, N = 40, icnn value with its envelope) on ``CartPole/SwingUp-v0``, 5 seeds,
   the config's budget (10k steps), a curve point every 1k steps;
@@ -19,18 +22,11 @@ dense entry's solver settings (N = 40). Every episode is scored on both rewards 
 
 The table gives per learner the final success (pooled over seeds, and per seed), the mean returns, and per seed the
 env steps and the training wall time (evaluations excluded) to first reach 80% and 100% success, with SAC's steps
-over DVMPC's. Each (learner, seed) run is one process (2 workers, one torch thread each) and stores its result in
-``<out dir>/cartpole/<learner>_seed<k>.json`` (``.partial.json`` while it runs); a stored result with the same settings
-is reused, so runs of separate learners can be merged afterwards::
-
-    .venv/bin/python benchmarks/cartpole.py                      # all default learners (about 1.5 h on 2 cores)
-    nice -n 10 .venv/bin/python benchmarks/cartpole.py --learners sac_dense --out benchmarks/results/cartpole_sac.json
-    .venv/bin/python benchmarks/cartpole.py --no-train           # the table from the stored runs only
-    .venv/bin/python benchmarks/cartpole.py --quick --out /tmp/cartpole.json   # smoke test: 1 seed, tiny budgets
-
-It writes ``--out`` (default ``benchmarks/results/cartpole.json``) and PNGs in ``--figures`` (default
-``benchmarks/results/figures/cartpole/``): the success curves, the sparse value surface V(theta, theta_dot) at
-x = x_dot = 0, and theta(t) of one evaluation episode per controller.
+over DVMPC's. Each (learner, seed) run is one process (one torch thread) and stores its result in
+``OUT/cartpole/runs/<learner>_seed<k>.json`` (``.partial.json`` while it runs); a stored result with the same settings
+is reused, so that an interrupted run resumes and runs of separate learners merge. It writes
+``OUT/cartpole/cartpole.json`` and ``cartpole.md``, and PNGs beside them: the success curves, the sparse value surface
+V(theta, theta_dot) at x = x_dot = 0, and theta(t) of one evaluation episode per controller.
 """
 
 from __future__ import annotations
@@ -39,7 +35,6 @@ import argparse
 import json
 import math
 import os
-import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -53,10 +48,19 @@ import yaml
 
 from cartpole_envs.rewards import REWARD_FUNCTIONS
 from cartpole_envs.success import held_upright
+from dvmpc_experiments import plotting, sample_efficiency
+from dvmpc_experiments.config import Config
+from dvmpc_experiments.report import jsonable, table, write
+from dvmpc_experiments.runs import schedule_seconds
 from sb3_dvmpc.evaluation import CurveCallback, mpc_policy, run_episode
 from sb3_dvmpc.zoo import build_model, config_path
 
-RESULTS = Path(__file__).resolve().parent / "results" / "cartpole.json"
+NAME = "cartpole"
+RUNS: tuple[str, ...] = ()
+"""The UGV runs this experiment needs: none (its own runs are stored in ``OUT/cartpole/runs/``)."""
+DEFAULT_LEARNERS: tuple[str, ...] = ("dvmpc_dense", "dmpc_sparse", "sac_dense")
+
+
 DENSE_ID = "cartpole_envs:CartPole/SwingUp-v0"
 SPARSE_ID = "cartpole_envs:CartPole/SwingUpSparse-v0"
 EVAL_SEEDS: tuple[int, ...] = tuple(range(1000, 1010))
@@ -159,7 +163,7 @@ def run_file(runs_dir: Path, learner: str, seed: int, partial: bool = False) -> 
 def write_json(path: Path, data: Any) -> None:
     """Write through a temporary file, so that a reader (or a killed run) never sees half a file."""
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, default=_json_default))
+    tmp.write_text(json.dumps(jsonable(data)))
     tmp.replace(path)
 
 
@@ -246,7 +250,7 @@ def stored(path: Path, sig: dict) -> dict | None:
     if not path.exists():
         return None
     data = json.loads(path.read_text())
-    return data if data.get("signature") == json.loads(json.dumps(sig, default=_json_default)) else None
+    return data if data.get("signature") == json.loads(json.dumps(jsonable(sig))) else None
 
 
 # ---- summary ---------------------------------------------------------------------------------------------------------
@@ -254,10 +258,9 @@ def stored(path: Path, sig: dict) -> dict | None:
 
 def first_reach(curve: list[dict[str, Any]], threshold: float, key: str, score: str = "success") -> float | None:
     """``key`` (steps or train_s) of the first curve point whose ``score`` is >= threshold (``None``: never)."""
-    for p in curve:
-        if p[score] >= threshold - 1e-9:
-            return p[key]
-    return None
+    steps, seconds = [p["steps"] for p in curve], [p.get("train_s") for p in curve]
+    hit = sample_efficiency.first_reach(steps, seconds, [p[score] for p in curve], threshold - 1e-9)  # type: ignore[arg-type]
+    return None if hit is None else hit[key]
 
 
 def summarise(spec: dict[str, Any], runs: list[dict[str, Any]], expert_return: float | None) -> dict[str, Any]:
@@ -302,47 +305,59 @@ def step_ratio(sac: dict[str, Any] | None, dvmpc: dict[str, Any] | None, target:
     return {"sac_steps": s, "dvmpc_steps": d, "ratio": sm / dm}
 
 
-def _fmt_reach(values: list[Any], budget: int, unit: str = "", never: str = "") -> str:
-    return ", ".join(f"> {budget}{' ' + never if never else ''}" if v is None else f"{v:.0f}{unit}" for v in values)
+def _fmt_reach(values: list[Any], budget: int, unit: str = "") -> str:
+    return ", ".join(f"> {budget:,}" if v is None else f"{v:,.0f}{unit}" for v in values)
 
 
-def print_table(summaries: dict[str, dict], yard: dict[str, Any] | None, ratios: dict[str, Any], n_starts: int) -> None:
-    print(f"\nCart-pole swing-up: success = full 10 s on the rail and cos theta > 0.95 over the last 5 s, "
-          f"on {n_starts} fixed hanging starts")  # fmt: skip
-    print(f"{'learner':12s} {'seeds':>5s} {'budget':>7s} {'success':>8s} {'per seed':24s} {'return':>8s} "
-          f"{'dense R':>8s} {'sparse R':>8s} {'step-0':>6s}")  # fmt: skip
-    for name, s in summaries.items():
-        per_seed = " ".join(f"{v:.1f}" for v in s["final_success_per_seed"])
-        budget = f"{s['budget']}" + ("" if all(s["complete"]) else "*")
-        print(f"{name:12s} {len(s['seeds']):5d} {budget:>7s} {s['final_success']:8.0%} {per_seed:24s} "
-              f"{s['mean_return']:8.1f} {s['mean_dense_return']:8.1f} {s['mean_sparse_return']:8.1f} "
-              f"{s['untrained_success']:6.0%}")  # fmt: skip
-    for name, s in summaries.items():
-        for pct in (int(round(100 * t)) for t in THRESHOLDS):
-            print(f"  {name:12s} to {pct:3d}%: steps [{_fmt_reach(s[f'steps_to_{pct}'], s['budget'])}]   "
-                  f"train wall [{_fmt_reach(s[f'train_s_to_{pct}'], s['budget'], ' s', 'steps')}]")  # fmt: skip
-    for name, s in summaries.items():
-        if "steps_to_expert_return" in s:
-            print(f"  {name:12s} to Expert's dense return {s['expert_dense_return']:.1f}: "
-                  f"steps [{_fmt_reach(s['steps_to_expert_return'], s['budget'])}]")  # fmt: skip
+def markdown(summary: dict[str, Any]) -> str:
+    """The tables: per learner the final success and returns, per seed the first crossings, the yardsticks, the ratios."""
+    learners, yard, ratios = summary["learners"], summary["yardsticks"], summary["ratios"]
+    intro = (f"Cart-pole swing-up: success = the full 10 s on the rails and cos theta > 0.95 over the last 5 s, on "
+             f"{len(summary['config']['eval_seeds'])} fixed hanging starts.")  # fmt: skip
+    header = ["learner", "seeds", "budget", "final success (pooled)", "per seed", "return", "dense return",
+              "sparse return", "untrained success"]  # fmt: skip
+    rows = [[name, len(s["seeds"]), f"{s['budget']:,}" + ("" if all(s["complete"]) else "*"), f"{s['final_success']:.0%}",
+             " ".join(f"{v:.1f}" for v in s["final_success_per_seed"]), f"{s['mean_return']:.1f}",
+             f"{s['mean_dense_return']:.1f}", f"{s['mean_sparse_return']:.1f}", f"{s['untrained_success']:.0%}"]
+            for name, s in learners.items()]  # fmt: skip
+    reach_header = ["learner", *(f"env steps to {round(100 * t)}%" for t in THRESHOLDS), "env steps to Expert's dense return"]
+    reach_rows = [[name, *(_fmt_reach(s[f"steps_to_{round(100 * t)}"], s["budget"]) for t in THRESHOLDS),
+                   _fmt_reach(s.get("steps_to_expert_return", []), s["budget"])] for name, s in learners.items()]  # fmt: skip
+    parts = [intro, "", table(header, rows), "", "Per seed:", "", table(reach_header, reach_rows)]
     if yard:
-        for mode in ("expert", "naive"):
-            y = yard[mode]
-            print(f"  yardstick {mode:7s} (N = {yard['solver']['horizon']}): success {y['success']:.0%}, "
-                  f"dense R {y['dense_return']:.1f}, sparse R {y['sparse_return']:.1f}")  # fmt: skip
+        parts += ["", table(["yardstick", "N", "success", "dense return", "sparse return"],
+                            [[m, yard["solver"]["horizon"], f"{yard[m]['success']:.0%}", f"{yard[m]['dense_return']:.1f}",
+                              f"{yard[m]['sparse_return']:.1f}"] for m in ("expert", "naive")])]  # fmt: skip
+    ratio_lines = []
     for key, r in ratios.items():
         if r is not None:
             ratio = r.get("note", "n/a") if r["ratio"] is None else f"{r['ratio']:.1f}x"
-            print(f"  {key}: SAC/DVMPC steps = {ratio} (SAC {r['sac_steps']}, DVMPC {r['dvmpc_steps']})")
-    if any(not all(s["complete"]) for s in summaries.values()):
-        print("  * some runs are partial: their last curve point stands for the final one")
+            ratio_lines.append(f"- {key}: SAC / DVMPC env steps = {ratio} (SAC {r['sac_steps']}, DVMPC {r['dvmpc_steps']})")
+    parts += ["", *ratio_lines] if ratio_lines else []
+    if any(not all(s["complete"]) for s in learners.values()):
+        parts += ["", "\\* some runs are partial: their last curve point stands for the final one"]
+    return "\n".join(parts)
+
+
+def headline_rows(summary: dict[str, Any]) -> list[list[str]]:
+    """One row per learner for the summary of ``all``: its final success, untrained success and steps to 80%."""
+    rows = []
+    for name, s in summary["learners"].items():
+        hits = [v for v in s["steps_to_80"] if v is not None]
+        to_80 = f"{np.median(hits):,.0f} ({len(hits)}/{len(s['seeds'])} seeds)" if hits else f"not within {s['budget']:,}"
+        rows.append([name, f"{s['final_success']:.0%}", f"{s['untrained_success']:.0%}", to_80, f"{s['budget']:,}"])
+    return rows
+
+
+HEADLINE_HEADER = ["cart-pole learner", "final success (pooled)", "untrained success", "env steps to 80% (median)",
+                   "budget"]  # fmt: skip
 
 
 # ---- figures ---------------------------------------------------------------------------------------------------------
 
 
 def plot_curves(all_runs: dict[str, list[dict[str, Any]]], folder: Path) -> None:
-    import matplotlib.pyplot as plt
+    plt = plotting.pyplot()
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for i, (name, runs) in enumerate(all_runs.items()):
@@ -365,7 +380,7 @@ def plot_curves(all_runs: dict[str, list[dict[str, Any]]], folder: Path) -> None
 
 
 def plot_value_surface(run: dict[str, Any], name: str, folder: Path) -> None:
-    import matplotlib.pyplot as plt
+    plt = plotting.pyplot()
 
     surfaces = run["value_surface"]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
@@ -381,7 +396,7 @@ def plot_value_surface(run: dict[str, Any], name: str, folder: Path) -> None:
 
 
 def plot_traces(traces: dict[str, list[float]], folder: Path) -> None:
-    import matplotlib.pyplot as plt
+    plt = plotting.pyplot()
 
     fig, ax = plt.subplots(figsize=(8, 4))
     for name, theta in traces.items():
@@ -412,93 +427,108 @@ def plot_all(all_runs: dict[str, list[dict[str, Any]]], yard: dict[str, Any] | N
 # ---- main ------------------------------------------------------------------------------------------------------------
 
 
-def run_all(args: argparse.Namespace, specs: dict[str, dict[str, Any]], runs_dir: Path) -> tuple[dict, dict | None]:
-    """Every (learner, seed) not stored yet, and the yardsticks, on ``--workers`` processes; SAC first (the longest)."""
-    env_kwargs: dict[str, Any] = json.loads(args.env_kwargs)
-    jobs = [(name, seed) for name in sorted(args.learners, key=lambda n: specs[n]["algo"] != "sac")
-            for seed in range(args.seeds or specs[name]["seeds"])]  # fmt: skip
-    results: dict[str, dict[int, dict]] = {name: {} for name in args.learners}
-    yard = stored(runs_dir / "yardsticks.json", {"env_kwargs": env_kwargs, "eval_seeds": list(specs["eval_seeds"])})
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+def run_learners(specs: dict[str, Any], learners: list[str], runs_dir: Path, env_kwargs: dict[str, Any], workers: int,
+                 no_train: bool = False) -> tuple[dict, dict | None]:  # fmt: skip
+    """Every (learner, seed) not stored yet, and the yardsticks, on ``workers`` processes, SAC first (the longest);
+    ``no_train``: only the stored runs, partial ones included."""
+    eval_seeds = specs["eval_seeds"]
+    jobs = [(name, seed) for name in sorted(learners, key=lambda n: specs[n]["algo"] != "sac")
+            for seed in range(specs[name]["seeds"])]  # fmt: skip
+    results: dict[str, dict[int, dict]] = {name: {} for name in learners}
+    yard = stored(runs_dir / "yardsticks.json", {"env_kwargs": env_kwargs, "eval_seeds": list(eval_seeds)})
+    with ProcessPoolExecutor(max_workers=max(workers, 1)) as pool:
         futures = {}
         for name, seed in jobs:
-            sig = signature(name, specs[name], env_kwargs, specs["eval_seeds"])
+            sig = signature(name, specs[name], env_kwargs, eval_seeds)
             done = stored(run_file(runs_dir, name, seed), sig)
+            if done is None and no_train:
+                done = stored(run_file(runs_dir, name, seed, partial=True), sig)
             if done is not None:
                 results[name][seed] = done
-            elif args.no_train:
-                part = stored(run_file(runs_dir, name, seed, partial=True), sig)
-                if part is not None:
-                    results[name][seed] = part
-            else:
-                spec = {**specs[name], "eval_seeds": specs["eval_seeds"]}
+            elif not no_train:
+                spec = {**specs[name], "eval_seeds": eval_seeds}
                 futures[(name, seed)] = pool.submit(train_seed, name, spec, seed, env_kwargs, str(runs_dir))
-        yard_future = None if (yard is not None or args.no_train) else pool.submit(
-            yardsticks, env_kwargs, specs["eval_seeds"], str(runs_dir))  # fmt: skip
+        yard_future = None if (yard is not None or no_train) else pool.submit(
+            yardsticks, env_kwargs, eval_seeds, str(runs_dir))  # fmt: skip
         for (name, seed), future in futures.items():
             results[name][seed] = future.result()
-            print(f"  {name} seed {seed}: final success {results[name][seed]['final']['success']:.0%}", flush=True)
+            print(f"  cartpole {name} seed {seed}: final success {results[name][seed]['final']['success']:.0%}", flush=True)
         if yard_future is not None:
             yard = yard_future.result()
     return {name: [r[s] for s in sorted(r)] for name, r in results.items() if r}, yard
 
 
+def experiment(out: Path, quick: bool = False, seeds: int | None = None, workers: int = 2,
+               learners: list[str] | None = None, env_kwargs: dict[str, Any] | None = None,
+               no_train: bool = False) -> dict[str, Any]:  # fmt: skip
+    """Train (or reuse) the learners' runs, then write ``OUT/cartpole/cartpole.json``, ``cartpole.md`` and the PNGs.
+
+    :param out: the experiments' output folder
+    :param quick: a smoke test: one seed, a few hundred steps, 2 evaluation starts
+    :param seeds: seeds of every learner (default: 5 DVMPC, 3 SAC)
+    :param workers: training processes
+    :param learners: keys of :func:`learner_specs` (default: all but ``sac_sparse``)
+    :param env_kwargs: arguments of every training and evaluation env (e.g. ``force_time_constant``)
+    :param no_train: only the stored runs
+    """
+    env_kwargs = env_kwargs or {}
+    learners = learners or list(DEFAULT_LEARNERS)
+    specs: dict[str, Any] = learner_specs(quick)
+    for name in specs:
+        specs[name]["seeds"] = seeds or specs[name]["seeds"]
+    specs["eval_seeds"] = EVAL_SEEDS[:2] if quick else EVAL_SEEDS
+    folder = out / NAME
+    runs_dir = folder / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    all_runs, yard = run_learners(specs, learners, runs_dir, env_kwargs, workers, no_train)
+    expert_return = yard["expert"]["dense_return"] if yard else None
+    summaries = {name: summarise(specs[name], runs, expert_return) for name, runs in all_runs.items()}
+    ratios = {f"{kind} to {target}": step_ratio(summaries.get(f"sac_{kind}"), summaries.get(dv), target)
+              for kind, dv in (("dense", "dvmpc_dense"), ("sparse", "dmpc_sparse"))
+              for target in [f"{round(100 * t)}" for t in THRESHOLDS] + ["expert_return"]}  # fmt: skip
+    config = {"eval_seeds": list(specs["eval_seeds"]), "env_kwargs": env_kwargs, "learners": {n: specs[n] for n in all_runs},
+              "thresholds": list(THRESHOLDS), "quick": quick}  # fmt: skip
+    # The per-seed records (curves, value surfaces) stay in their own files; the JSON names them rather than copy them.
+    run_names = {name: [run_file(runs_dir, name, r["seed"]).relative_to(folder).as_posix() for r in runs]
+                 for name, runs in all_runs.items()}  # fmt: skip
+    summary = {"config": config, "learners": summaries, "ratios": ratios, "yardsticks": yard, "runs": run_names,
+               "training_runs": run_cost(all_runs, workers)}  # fmt: skip
+    write(out, NAME, summary, markdown(summary))
+    if all_runs:
+        plot_all(all_runs, yard, folder)
+    return summary
+
+
+def run_cost(all_runs: dict[str, list[dict[str, Any]]], workers: int) -> dict[str, float]:
+    """What the stored runs cost when trained (training and curve evaluations), as :func:`runs.schedule_seconds`."""
+    records = {name: [{"train_s": r.get("train_wall_s") or 0.0, "eval_s": r.get("eval_wall_s") or 0.0} for r in runs]
+               for name, runs in all_runs.items()}  # fmt: skip
+    return schedule_seconds(records, workers)
+
+
+def run(out: Path, cfg: Config) -> dict[str, Any]:
+    """The experiment as ``python -m dvmpc_experiments cartpole`` runs it: the default learners, ``cfg``'s seeds,
+    quick mode and workers."""
+    return experiment(out, cfg.quick, cfg.seeds, cfg.workers)
+
+
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--learners", nargs="+", default=["dvmpc_dense", "dmpc_sparse", "sac_dense"],
+    parser = argparse.ArgumentParser(prog="python -m dvmpc_experiments.cartpole", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    parser.add_argument("--learners", nargs="+", default=list(DEFAULT_LEARNERS),
                         choices=["dvmpc_dense", "dmpc_sparse", "sac_dense", "sac_sparse"])  # fmt: skip
     parser.add_argument("--seeds", type=int, default=None, help="seeds per learner (default: 5 DVMPC, 3 SAC)")
     parser.add_argument("--quick", action="store_true", help="smoke test: 1 seed, a few hundred steps, 2 starts")
     parser.add_argument("--no-train", action="store_true", help="only the stored runs (partial ones included)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--env-kwargs", default="{}", help="JSON env arguments, e.g. '{\"force_time_constant\": 0.1}'")
-    parser.add_argument("--out", type=Path, default=None,
-                        help=f"the JSON (default {RESULTS.name}, or cartpole_quick.json with --quick, in {RESULTS.parent}); "
-                        "the runs are stored in <its folder>/cartpole/ (cartpole_quick/ with --quick)")  # fmt: skip
-    parser.add_argument("--figures", type=Path, default=None,
-                        help="PNG folder (default <out folder>/figures/cartpole, and a sub-folder named as the JSON "
-                        "unless that is cartpole.json)")  # fmt: skip
+    parser.add_argument("--out", type=Path, default=Path("experiments_out"), help="output folder (OUT/cartpole/ is written)")
     args = parser.parse_args(argv)
-    if args.out is None:  # a smoke test must not overwrite the real results
-        args.out = RESULTS.with_name("cartpole_quick.json") if args.quick else RESULTS
-    if args.figures is None:
-        args.figures = args.out.parent / "figures" / "cartpole"
-        args.figures = args.figures if args.out.stem == "cartpole" else args.figures / args.out.stem
-    specs: dict[str, Any] = learner_specs(args.quick)
-    specs["eval_seeds"] = EVAL_SEEDS[:2] if args.quick else EVAL_SEEDS
-    runs_dir = args.out.parent / ("cartpole_quick" if args.quick else "cartpole")
-    runs_dir.mkdir(parents=True, exist_ok=True)
-
     t0 = time.perf_counter()
-    all_runs, yard = run_all(args, specs, runs_dir)
-    wall = time.perf_counter() - t0
-    expert_return = yard["expert"]["dense_return"] if yard else None
-    summaries = {name: summarise(specs[name], runs, expert_return) for name, runs in all_runs.items()}
-    ratios = {f"{kind} to {target}": step_ratio(summaries.get(f"sac_{kind}"), summaries.get(dv), target)
-              for kind, dv in (("dense", "dvmpc_dense"), ("sparse", "dmpc_sparse"))
-              for target in [f"{int(round(100 * t))}" for t in THRESHOLDS] + ["expert_return"]}  # fmt: skip
-    print_table(summaries, yard, ratios, len(specs["eval_seeds"]))
-    print(f"  benchmark wall {wall:.0f} s on {args.workers} workers (stored runs reused)")
-    command = " ".join([".venv/bin/python benchmarks/cartpole.py", *(argv if argv is not None else sys.argv[1:])])
-    config = {"command": command, "eval_seeds": list(specs["eval_seeds"]), "env_kwargs": json.loads(args.env_kwargs),
-              "learners": {n: specs[n] for n in all_runs}, "thresholds": list(THRESHOLDS)}  # fmt: skip
-    # The per-seed records (curves, value surfaces) stay in their own files; this JSON names them rather than copy them.
-    run_files = {name: [str(run_file(runs_dir, name, r["seed"]).relative_to(args.out.parent)) for r in runs]
-                 for name, runs in all_runs.items()}  # fmt: skip
-    data = {"config": config, "summary": summaries, "ratios": ratios, "yardsticks": yard,
-            "runs": run_files, "benchmark_wall_s": wall}  # fmt: skip
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(data, indent=1, default=_json_default))
-    if all_runs:
-        plot_all(all_runs, yard, args.figures)
-
-
-def _json_default(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(type(x))
+    summary = experiment(args.out, args.quick, args.seeds, args.workers, args.learners, json.loads(args.env_kwargs),
+                         args.no_train)  # fmt: skip
+    print(markdown(summary))
+    print(f"\n{time.perf_counter() - t0:.0f} s on {args.workers} workers (stored runs reused)")
 
 
 if __name__ == "__main__":

@@ -15,11 +15,11 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from ugv_experiments import plotting
-from ugv_experiments.config import MODEL_FREE, Config
-from ugv_experiments.evaluation import EVAL_PATHS, TRACKING_KEYS, EvalEpisode, drive, episode_summary
-from ugv_experiments.report import mean_std, table, write
-from ugv_experiments.runs import load_agent, parallel, seeds_of, stored_run
+from dvmpc_experiments import plotting
+from dvmpc_experiments.config import MODEL_FREE, Config
+from dvmpc_experiments.evaluation import EVAL_PATHS, TRACKING_KEYS, EvalEpisode, drive, episode_summary
+from dvmpc_experiments.report import mean_std, table, write
+from dvmpc_experiments.runs import load_agent, parallel, seeds_of, stored_run
 
 NAME = "paths"
 CONTROLLER_NAMES: tuple[str, ...] = ("Naive", "Expert", "TDMPC", "DMPC", "sparse DMPC")

@@ -1,13 +1,16 @@
-"""Reproduce the paper's UGV experiments: ``python -m ugv_experiments <experiment> [--seeds K] [--quick] [--out DIR]``.
+"""Reproduce the paper's experiments on the UGV, and the protocol on the second robot (cart-pole swing-up):
+``python -m dvmpc_experiments <experiment> [--seeds K] [--quick] [--out DIR]``.
 
 Experiments (each writes ``DIR/<experiment>/<experiment>.json``, its PNGs and ``<experiment>.md``):
 
-* ``mismatch``: return and lateral RMSE against tau (the paper's Figure 2), :mod:`ugv_experiments.mismatch`;
+* ``mismatch``: return and lateral RMSE against tau (the paper's Figure 2), :mod:`dvmpc_experiments.mismatch`;
 * ``training``: return against env steps and wall-clock seconds, dense and sparse, with the value surfaces (Figure
-  3), :mod:`ugv_experiments.training`;
-* ``paths``: cumulative reward and lateral error along the paths (Figures 4 and 5), :mod:`ugv_experiments.paths`;
+  3), :mod:`dvmpc_experiments.training`;
+* ``paths``: cumulative reward and lateral error along the paths (Figures 4 and 5), :mod:`dvmpc_experiments.paths`;
 * ``sample-efficiency``: DVMPC against SAC, TD3 and PPO in env steps and wall time,
-  :mod:`ugv_experiments.sample_efficiency`;
+  :mod:`dvmpc_experiments.sample_efficiency`;
+* ``cartpole``: DVMPC (dense TDMPC, sparse DMPC) against SAC on the cart-pole swing-up, in success rate against env
+  steps, :mod:`dvmpc_experiments.cartpole` (its runs are its own, in ``DIR/cartpole/runs/``);
 * ``all``: every one of them, then ``DIR/summary.md``, ``summary.json`` and ``summary.png``.
 
 The training runs they need come first, one process per seed on ``--workers`` cores, and are stored in ``DIR/runs/``
@@ -25,16 +28,17 @@ from typing import Any
 
 import numpy as np
 
-from ugv_experiments import mismatch, paths, plotting, sample_efficiency, training
-from ugv_experiments.config import Config, make_config
-from ugv_experiments.report import jsonable, table
-from ugv_experiments.runs import schedule_seconds, train_runs
+from dvmpc_experiments import cartpole, mismatch, paths, plotting, sample_efficiency, training
+from dvmpc_experiments.config import Config, make_config
+from dvmpc_experiments.report import jsonable, table
+from dvmpc_experiments.runs import schedule_seconds, train_runs
 
 EXPERIMENTS: dict[str, Any] = {
     "mismatch": mismatch,
     "training": training,
     "paths": paths,
     "sample-efficiency": sample_efficiency,
+    "cartpole": cartpole,
 }
 """Every experiment module: ``NAME``, ``RUNS`` (the training runs it needs), ``run(out, cfg)`` and ``markdown``."""
 
@@ -68,22 +72,29 @@ def write_summary(out: Path, cfg: Config, results: dict[str, dict[str, Any]], wa
         "env steps to Expert's return (median)",
     ]
     rows = summary_rows(results, cfg.train_tau)
-    parts = [f"# UGV experiments{' (quick)' if cfg.quick else ''}", "", table(header, rows), ""]
+    parts = [f"# Experiments{' (quick)' if cfg.quick else ''}", "", "## The UGV (the paper's robot)", "",
+             table(header, rows), ""]
     parts += [f"wall time of this command: {', '.join(f'{k} {v:.0f} s' for k, v in walls.items())}", ""]
-    parts += [f"the training runs as measured when trained: {cost['process_s']:.0f} process seconds, "
+    parts += [f"the UGV training runs as measured when trained: {cost['process_s']:.0f} process seconds, "
               f"{cost['schedule_s']:.0f} s on {cfg.workers} workers (longest first)", ""]  # fmt: skip
+    cart = results["cartpole"]
+    parts += ["## The second robot: cart-pole swing-up", "", table(cartpole.HEADLINE_HEADER, cartpole.headline_rows(cart)),
+              "", f"its training runs as measured when trained: {cart['training_runs']['process_s']:.0f} process seconds, "
+              f"{cart['training_runs']['schedule_s']:.0f} s on {cfg.workers} workers", ""]  # fmt: skip
     for name, module in EXPERIMENTS.items():
         parts += [f"## {name}", "", module.markdown(results[name]), ""]
     text = "\n".join(parts)
     (out / "summary.md").write_text(text)
-    record = {"header": header, "rows": rows, "wall_s": walls, "training_runs": cost}
+    record = {"header": header, "rows": rows, "wall_s": walls, "training_runs": cost,
+              "cartpole": {"header": cartpole.HEADLINE_HEADER, "rows": cartpole.headline_rows(cart),
+                           "training_runs": cart["training_runs"]}}  # fmt: skip
     (out / "summary.json").write_text(json.dumps(jsonable(record), indent=1))
     plotting.plot_summary(header, rows, out / "summary.png")
     return text
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m ugv_experiments", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m dvmpc_experiments", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     parser.add_argument("experiment", choices=[*EXPERIMENTS, "all"])
     parser.add_argument("--seeds", type=int, default=None, help="seeds of every run (default: 5 DVMPC, 3 model-free)")

@@ -1,0 +1,68 @@
+"""The cart-pole experiment runs end to end: ``python -m dvmpc_experiments.cartpole --quick`` (1 seed per learner, a
+few hundred steps, 2 evaluation starts) as a subprocess, writing only under ``tmp_path``; its JSON has the structure
+and the bounds the table is built from, and its pieces compute what they say on hand-made curves."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dvmpc_experiments.cartpole import first_reach, step_ratio
+
+LEARNERS = ("dvmpc_dense", "dmpc_sparse", "sac_dense")
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
+    tmp = tmp_path_factory.mktemp("cartpole_experiment")
+    command = [sys.executable, "-m", "dvmpc_experiments.cartpole", "--quick", "--out", str(tmp)]
+    subprocess.run(command, check=True, timeout=300, cwd=tmp, env={**os.environ, "MPLBACKEND": "Agg"})
+    return json.loads((tmp / "cartpole" / "cartpole.json").read_text()), tmp / "cartpole"
+
+
+def test_quick_benchmark_writes_every_learner_and_yardstick(quick_run: tuple[dict, Path]) -> None:
+    data, tmp = quick_run
+    assert set(data) >= {"config", "learners", "ratios", "yardsticks", "runs", "training_runs"}
+    assert set(data["learners"]) == set(LEARNERS) == set(data["runs"])
+    for mode in ("expert", "naive"):
+        assert 0.0 <= data["yardsticks"][mode]["success"] <= 1.0
+        assert len(data["yardsticks"][mode]["episodes"]) == len(data["config"]["eval_seeds"]) == 2
+    assert sorted(p.name for p in (tmp / "runs").iterdir()) == sorted(
+        [f"{name}_seed0.json" for name in LEARNERS] + ["yardsticks.json"]
+    )
+    assert {p.name for p in tmp.iterdir()} >= {"success_curves.png", "theta_traces.png", "cartpole.md"}
+    assert 0 < data["training_runs"]["schedule_s"] <= data["training_runs"]["process_s"]
+
+
+@pytest.mark.parametrize("learner", LEARNERS)
+def test_quick_benchmark_curves_and_bounds(quick_run: tuple[dict, Path], learner: str) -> None:
+    data, tmp = quick_run
+    spec, summary = data["config"]["learners"][learner], data["learners"][learner]
+    (run_file,) = data["runs"][learner]  # the per-seed record, relative to the JSON's folder
+    run = json.loads((tmp / run_file).read_text())
+    steps = [p["steps"] for p in run["curve"]]
+    assert steps[0] == 0 and steps[-1] == spec["budget"] == run["env_steps"]
+    assert steps == list(range(0, spec["budget"] + 1, spec["every"]))
+    for point in run["curve"]:
+        assert 0.0 <= point["success"] <= 1.0 and point["train_s"] >= 0.0
+        assert -200.0 * 2 <= point["dense_return"] <= 0.0 and -200.0 * 2 <= point["sparse_return"] <= 0.0
+    assert 0.0 <= summary["final_success"] <= 1.0 and summary["seeds"] == [0]
+    for key in ("steps_to_80", "steps_to_100"):
+        assert all(v is None or 0 <= v <= spec["budget"] for v in summary[key])
+    assert ("value_surface" in run) == (spec["algo"] == "dvmpc")
+
+
+def test_first_reach_and_the_step_ratio_by_hand() -> None:
+    curve = [{"steps": 0, "train_s": 0.0, "success": 0.0}, {"steps": 10, "train_s": 2.0, "success": 0.8},
+             {"steps": 20, "train_s": 4.0, "success": 1.0}]  # fmt: skip
+    assert first_reach(curve, 0.8, "steps") == 10 and first_reach(curve, 1.0, "train_s") == 4.0
+    assert first_reach(curve[:2], 1.0, "steps") is None
+    sac, dvmpc = {"steps_to_80": [30_000, 50_000]}, {"steps_to_80": [2_000, 6_000]}
+    assert step_ratio(sac, dvmpc, "80")["ratio"] == 10.0  # 40k over 4k
+    assert step_ratio(sac, {"steps_to_80": [0, 0]}, "80")["ratio"] is None  # there at step 0
+    assert step_ratio(sac, {"steps_to_80": [2_000, None]}, "80")["ratio"] is None  # a seed never reached it

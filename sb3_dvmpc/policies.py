@@ -127,7 +127,7 @@ class MpcPolicy(BasePolicy):
         value_input_offset: tuple[float, ...] | list[float] | None = None,
         value_goal_peak: bool | None = None,
         value_architecture: str = "icnn",
-        value_envelope: float = 1.0,
+        value_envelope: float = 0.7,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         **mpc_kwargs: Any,

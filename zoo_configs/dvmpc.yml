@@ -36,7 +36,7 @@ UGV/PathTracking-v0:
         mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian (Section 3.2)
         net_arch=[64, 64],     # hidden layers of the value network
         value_architecture="icnn",  # input-convex: V concave in its input, no spurious maximum off the data ("mlp": the paper's)
-        value_envelope=1.0,    # fixed quadratic envelope: V falls off the data; with the goal peak, V's maximum is the goal
+        value_envelope=0.7,    # fixed quadratic envelope: V falls off the data; with the goal peak, V's maximum is the goal
         value_curvature="auto",     # the value's exact (concave) Hessian in the QP, through a generalised Gauss-Newton
         value_stage="difference",   # DMPC's stage term: the exact value gain of a step ("lie": the paper's Lie derivative)
     )
@@ -69,7 +69,7 @@ UGV/PathTrackingSparse-v0:
         mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian
         net_arch=[64, 64],     # hidden layers of the value network
         value_architecture="icnn",  # input-convex: V concave, its maximum at the goal (the box's centre, on the reference)
-        value_envelope=1.0,    # fixed quadratic envelope: V falls off the data
+        value_envelope=0.7,    # fixed quadratic envelope: V falls off the data
         value_curvature="auto",     # the value's exact (concave) Hessian in the QP
         value_stage="difference",   # DMPC's stage term: the exact value gain of a step
     )

@@ -50,6 +50,10 @@ DMPC_LIE = {"name": "dmpc (lie)", "mode": "dmpc", "value_stage": "lie"}
 """The paper's Lie-derivative stage term on the same value (the default DMPC uses the exact difference)."""
 DMPC = {"name": "dmpc", "mode": "dmpc", "reward_weight": 0.0}
 TDMPC = {"name": "tdmpc", "mode": "tdmpc"}
+SPARSE_ENVELOPE = 1.0
+"""The sparse run's one setting of its own (``zoo_configs/dvmpc.yml``'s sparse entry has it too): a stronger envelope
+than the default's, because a sparse reward's data say nothing about the value away from the box, so the prior is
+all the value has there."""
 PRESETS: dict[str, dict[str, Any]] = {
     "target1": {"reward": "dense", "tau": 0.6, "steps": 3_000, "train_mode": "tdmpc", "eval_taus": [0.6],
                 "controllers": [TDMPC, DMPC, DMPC_R]},
@@ -58,7 +62,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "target3": {"reward": "dense", "tau": 0.6, "steps": 10_000, "train_mode": "tdmpc", "eval_taus": [0.2, 0.6, 0.8],
                 "controllers": [TDMPC, DMPC, DMPC_R]},
     "target4": {"reward": "sparse", "tau": 0.6, "steps": 20_000, "train_mode": "dmpc", "eval_taus": [0.6],
-                "controllers": [DMPC], "algo": {}, "policy": {}},
+                "controllers": [DMPC], "algo": {}, "policy": {"value_envelope": SPARSE_ENVELOPE}},
 }  # fmt: skip
 MIRROR = {"mirror_obs": "ugv_envs.symmetry:mirror_obs", "mirror_action": "ugv_envs.symmetry:mirror_action"}
 ALGO_DEFAULTS: dict[str, Any] = {"replay_buffer_kwargs": MIRROR}

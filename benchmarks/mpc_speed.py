@@ -74,7 +74,7 @@ def values_of(mode: str) -> tuple[str, ...]:
 
 DESIGNS: dict[str, dict[str, Any]] = {
     "mlp": {"spec": {}, "settings": {"value_stage": "lie"}},
-    "icnn": {"spec": {"architecture": "icnn", "activation": "softplus", "envelope": 1.0, "goal_peak": True}, "settings": {}},
+    "icnn": {"spec": {"architecture": "icnn", "activation": "softplus", "envelope": 0.7, "goal_peak": True}, "settings": {}},
 }
 """The value designs timed: ``mlp``, the paper's (a 2x64 tanh MLP, rank-one Gauss-Newton curvature, Lie-derivative
 DMPC stages; the design before the concave value), and ``icnn``, the package default (an input-convex 2x64 softplus

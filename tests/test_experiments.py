@@ -58,7 +58,8 @@ def test_the_full_protocol_is_the_issues() -> None:
     assert runs["dvmpc"].eval_every == runs["dvmpc_sparse"].eval_every == 1_000
     assert {runs[r].eval_every for r in ("sac", "td3", "ppo")} == {5_000}
     assert runs["sac"].steps >= 100_000 and runs["td3"].steps >= 100_000 and runs["ppo"].steps >= 300_000
-    assert all(not r.hyperparams for r in runs.values())  # the packaged configs as they are
+    assert all(not r.hyperparams for name, r in runs.items() if name != "dvmpc_sparse")  # the packaged configs as they are
+    assert dict(runs["dvmpc_sparse"].hyperparams) == {"policy_kwargs": {"value_envelope": 1.0}}  # the sparse one setting
 
 
 def test_model_free_baselines_are_built_by_rl_zoo_from_the_zoo_configs(tmp_path: Path) -> None:

@@ -44,8 +44,10 @@ UGV/PathTracking-v0:
     mirror_obs: "ugv_envs.symmetry:mirror_obs"        # observation mirror (y_e, psi_e, omega, preview dy, ... negated)
     mirror_action: "ugv_envs.symmetry:mirror_action"  # action mirror (the turn command negated)
 
-# Sparse reward (-0.5 outside the 0.1 m box, else 0), DMPC roll-outs: the paper's sparse setting (Section 4.5). Every
-# setting is the dense one: only the reward, the actor mode and the budget differ (benchmarks/learning.py target4).
+# Sparse reward (-0.5 outside the 0.1 m box, else 0), DMPC roll-outs: the paper's sparse setting (Section 4.5). Besides
+# the reward, the actor mode and the budget, one setting differs from the dense entry: the envelope, the value's prior,
+# is stronger, since a sparse reward's data say nothing about the value away from the box (benchmarks/learning.py
+# target4).
 UGV/PathTrackingSparse-v0:
   n_timesteps: 20000           # env steps; sparse training takes longer (the paper: < 45 min on the robot)
   policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target
@@ -69,7 +71,7 @@ UGV/PathTrackingSparse-v0:
         mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian
         net_arch=[64, 64],     # hidden layers of the value network
         value_architecture="icnn",  # input-convex: V concave, its maximum at the goal (the box's centre, on the reference)
-        value_envelope=0.7,    # fixed quadratic envelope: V falls off the data
+        value_envelope=1.0,    # the sparse entry's one setting: a stronger prior, the data saying nothing off the box
         value_curvature="auto",     # the value's exact (concave) Hessian in the QP
         value_stage="difference",   # DMPC's stage term: the exact value gain of a step
     )
@@ -116,7 +118,7 @@ CartPole/SwingUp-v0:
     mirror_action: "cartpole_envs.symmetry:mirror_action"  # the force command negated
 
 # Sparse swing-up reward (0 while cos theta > 0.95 and |x| < 0.25 m, else -1), DMPC roll-outs: the dense settings
-# with the reward, the actor mode and the budget changed, as for the UGV.
+# with the reward, the actor mode and the budget changed.
 CartPole/SwingUpSparse-v0:
   n_timesteps: 40000           # env steps: 200 episodes of 10 s
   policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target

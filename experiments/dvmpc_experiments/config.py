@@ -36,7 +36,8 @@ class RunSpec:
     curve: tuple[str, ...]
     """Controllers (keys of :data:`CONTROLLERS`) of this run evaluated at every curve point."""
     hyperparams: tuple[tuple[str, Any], ...] = ()
-    """Overrides of the recipe's hyperparameters (the quick runs' smaller warm-ups and rollouts)."""
+    """Overrides of the recipe's hyperparameters (the sparse run's envelope; the quick runs' smaller warm-ups and
+    rollouts)."""
 
 
 @dataclass(frozen=True)
@@ -61,12 +62,19 @@ CONTROLLERS: dict[str, Controller] = {
 with TDMPC roll-outs); sparse DMPC is the value trained on the sparse reward with DMPC roll-outs."""
 
 
+SPARSE_HYPERPARAMS: tuple[tuple[str, Any], ...] = (("policy_kwargs", {"value_envelope": 1.0}),)
+"""The sparse run's one setting besides the reward, the actor and the budget (as in ``benchmarks/learning.py``
+target4 and the sparse entry of ``zoo_configs/dvmpc.yml``): a stronger envelope, the prior being all a sparse value
+has away from the box."""
+
+
 def full_runs(dvmpc_seeds: int = 5, model_free_seeds: int = 3) -> dict[str, RunSpec]:
     """The runs of a full reproduction (the budgets and evaluation intervals of the issue)."""
     model_free = {"sac": 100_000, "td3": 100_000, "ppo": 300_000}
     runs = {
         "dvmpc": RunSpec("dvmpc", "dvmpc", "dense", 10_000, 1_000, dvmpc_seeds, ("TDMPC", "DMPC")),
-        "dvmpc_sparse": RunSpec("dvmpc_sparse", "dvmpc", "sparse", 20_000, 1_000, dvmpc_seeds, ("sparse DMPC",)),
+        "dvmpc_sparse": RunSpec("dvmpc_sparse", "dvmpc", "sparse", 20_000, 1_000, dvmpc_seeds, ("sparse DMPC",),
+                                SPARSE_HYPERPARAMS),
     }
     for algo, steps in model_free.items():
         runs[algo] = RunSpec(algo, algo, "dense", steps, 5_000, model_free_seeds, (algo.upper(),))
@@ -121,7 +129,8 @@ def make_config(quick: bool = False, seeds: int | None = None, workers: int | No
         runs = full_runs() if seeds is None else full_runs(seeds, seeds)
         return Config(runs, workers=workers, seeds=seeds)
     runs = {
-        name: replace(spec, steps=300, eval_every=150, seeds=seeds or 1, hyperparams=QUICK_HYPERPARAMS.get(name, ()))
+        name: replace(spec, steps=300, eval_every=150, seeds=seeds or 1,
+                      hyperparams=spec.hyperparams + QUICK_HYPERPARAMS.get(name, ()))
         for name, spec in full_runs().items()
     }
     return Config(runs, quick=True, n_spread=0, env_kwargs={"episode_duration": 5.0}, workers=workers, seeds=seeds)

@@ -38,6 +38,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.noise import NormalActionNoise
 
+from dvmpc_experiments.config import SPARSE_ENVELOPE
 from dvmpc_experiments.evaluation import ENV_IDS, EVAL_PATHS, baseline_policy, episode_scores, eval_episodes, evaluate
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.evaluation import CurveCallback
@@ -50,10 +51,6 @@ DMPC_LIE = {"name": "dmpc (lie)", "mode": "dmpc", "value_stage": "lie"}
 """The paper's Lie-derivative stage term on the same value (the default DMPC uses the exact difference)."""
 DMPC = {"name": "dmpc", "mode": "dmpc", "reward_weight": 0.0}
 TDMPC = {"name": "tdmpc", "mode": "tdmpc"}
-SPARSE_ENVELOPE = 1.0
-"""The sparse run's one setting of its own (``zoo_configs/dvmpc.yml``'s sparse entry has it too): a stronger envelope
-than the default's, because a sparse reward's data say nothing about the value away from the box, so the prior is
-all the value has there."""
 PRESETS: dict[str, dict[str, Any]] = {
     "target1": {"reward": "dense", "tau": 0.6, "steps": 3_000, "train_mode": "tdmpc", "eval_taus": [0.6],
                 "controllers": [TDMPC, DMPC, DMPC_R]},

@@ -78,7 +78,8 @@ def write_summary(out: Path, cfg: Config, results: dict[str, dict[str, Any]], wa
     parts += [f"the UGV training runs as measured when trained: {cost['process_s']:.0f} process seconds, "
               f"{cost['schedule_s']:.0f} s on {cfg.workers} workers (longest first)", ""]  # fmt: skip
     cart = results["cartpole"]
-    parts += ["## The second robot: cart-pole swing-up", "", table(cartpole.HEADLINE_HEADER, cartpole.headline_rows(cart)),
+    cart_rows = cartpole.headline_rows(cart)
+    parts += ["## The second robot: cart-pole swing-up", "", table(cartpole.HEADLINE_HEADER, cart_rows),
               "", f"its training runs as measured when trained: {cart['training_runs']['process_s']:.0f} process seconds, "
               f"{cart['training_runs']['schedule_s']:.0f} s on {cfg.workers} workers", ""]  # fmt: skip
     for name, module in EXPERIMENTS.items():
@@ -86,7 +87,7 @@ def write_summary(out: Path, cfg: Config, results: dict[str, dict[str, Any]], wa
     text = "\n".join(parts)
     (out / "summary.md").write_text(text)
     record = {"header": header, "rows": rows, "wall_s": walls, "training_runs": cost,
-              "cartpole": {"header": cartpole.HEADLINE_HEADER, "rows": cartpole.headline_rows(cart),
+              "cartpole": {"header": cartpole.HEADLINE_HEADER, "rows": cart_rows,
                            "training_runs": cart["training_runs"]}}  # fmt: skip
     (out / "summary.json").write_text(json.dumps(jsonable(record), indent=1))
     plotting.plot_summary(header, rows, out / "summary.png")

@@ -62,7 +62,9 @@ CONTROLLERS: dict[str, Controller] = {
 with TDMPC roll-outs); sparse DMPC is the value trained on the sparse reward with DMPC roll-outs."""
 
 
-SPARSE_HYPERPARAMS: tuple[tuple[str, Any], ...] = (("policy_kwargs", {"value_envelope": 1.0}),)
+SPARSE_ENVELOPE = 1.0
+"""The sparse UGV runs' ``value_envelope`` (the dense default is 0.7; see :data:`SPARSE_HYPERPARAMS`)."""
+SPARSE_HYPERPARAMS: tuple[tuple[str, Any], ...] = (("policy_kwargs", {"value_envelope": SPARSE_ENVELOPE}),)
 """The sparse run's one setting besides the reward, the actor and the budget (as in ``benchmarks/learning.py``
 target4 and the sparse entry of ``zoo_configs/dvmpc.yml``): a stronger envelope, the prior being all a sparse value
 has away from the box."""

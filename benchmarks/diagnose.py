@@ -129,11 +129,12 @@ def plot_compare(paths: list[Path], reward: str, path: str, tau: float, mode: st
         axes[0].plot(y_e, label=label)
         axes[1].plot(x_e, label=label)
         with th.no_grad():
-            s = th.tensor([[0.0, y, 0.0, 0.5, 0.0] for y in ys], dtype=th.float32)
+            goal = list(model.policy.prediction_model.value_input_goal)  # on the reference, moving as it does
+            s = th.tensor([[goal[0], y, *goal[2:]] for y in ys], dtype=th.float32)
             axes[2].plot(ys, model.policy.value_net(s).numpy(), label=model_path.stem)
     axes[0].set(title=f"{mode or 'saved mode'} on {path}: y_e [m]", xlabel="step")
     axes[1].set(title="x_e [m]", xlabel="step")
-    axes[2].set(title="V(0, y_e, 0, 0.5 m/s, 0)", xlabel="y_e [m]")
+    axes[2].set(title="V across the path, at the goal's heading and rates", xlabel="y_e [m]")
     for ax in axes:
         ax.legend(fontsize=8)
     fig.tight_layout()

@@ -34,11 +34,18 @@ def _concave_theta(seed: int) -> np.ndarray:
     return net.mpc_parameters()
 
 
+def _ugv_refs(n: int) -> np.ndarray:
+    """References ``(5, n + 1)`` of a gentle left curve: poses 0.05 m and 0.02 rad apart, speed 0.5 m/s, 0.2 rad/s."""
+    poses = np.cumsum(np.tile([[0.05], [0.0], [0.02]], (1, n + 1)), axis=1)
+    return np.vstack([poses, np.full((1, n + 1), 0.5), np.full((1, n + 1), 0.2)])
+
+
 def _random_stage(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     x = np.array([rng.normal(0, 0.3), rng.normal(0, 0.3), rng.normal(0, 0.5), rng.uniform(-0.5, 1.0), rng.uniform(-1.5, 1.5)])
     u = rng.normal(0, 1.0, 2)
-    ref = np.array([rng.normal(0, 0.5), rng.normal(0, 0.5), rng.normal(0, 0.5)])
-    ref_next = ref + np.array([0.05 * np.cos(ref[2]), 0.05 * np.sin(ref[2]), rng.normal(0, 0.05)])
+    # Pose and the reference's (speed, turn rate), as the UGV's split_observation gives them.
+    ref = np.array([rng.normal(0, 0.5), rng.normal(0, 0.5), rng.normal(0, 0.5), 0.5, rng.normal(0, 0.5)])
+    ref_next = ref + np.array([0.05 * np.cos(ref[2]), 0.05 * np.sin(ref[2]), rng.normal(0, 0.05), 0.0, rng.normal(0, 0.1)])
     return x, u, ref, ref_next
 
 
@@ -172,7 +179,7 @@ def test_qp_gradient_and_cost_are_those_of_the_exact_objective(mode: str, extra:
     builder = CostBuilder(model, settings, spec)
     nz = model.nx + model.nu
     w = ca.MX.sym("w", n * nz + model.nx)
-    ref, theta = ca.MX.sym("r", 3, n + 1), ca.MX.sym("t", spec.n_params)
+    ref, theta = ca.MX.sym("r", model.nr, n + 1), ca.MX.sym("t", spec.n_params)
     zz = ca.reshape(w[: n * nz], nz, n)
     objective = builder.objective(ca.horzcat(zz[: model.nx, :], w[n * nz :]), zz[model.nx :, :], ref, theta)
     exact = ca.Function("J", [w, ref, theta], [objective, ca.gradient(objective, w)])
@@ -180,7 +187,8 @@ def test_qp_gradient_and_cost_are_those_of_the_exact_objective(mode: str, extra:
     th = _theta(4) if spec is SPEC else _concave_theta(4)
     for _ in range(3):
         w0 = rng.normal(0, 0.3, n * nz + model.nx)
-        refs = np.cumsum(np.tile([[0.05], [0.0], [0.02]], (1, n + 1)), axis=1) + rng.normal(0, 0.02, (3, n + 1))
+        poses = np.cumsum(np.tile([[0.05], [0.0], [0.02]], (1, n + 1)), axis=1) + rng.normal(0, 0.02, (3, n + 1))
+        refs = np.vstack([poses, 0.5 + rng.normal(0, 0.02, (1, n + 1)), 0.2 + rng.normal(0, 0.02, (1, n + 1))])
         out = data(w0, w0[:5], refs, th)
         cost, grad = exact(w0, refs, th)
         assert float(out[6]) == pytest.approx(float(cost), rel=1e-9, abs=1e-12)
@@ -210,7 +218,7 @@ def test_hessian_curvature_is_the_generalised_gauss_newton_of_the_value() -> Non
     without = MpcSolver(model, MpcSettings(mode="naive", horizon=n), CONCAVE)
     rng = np.random.default_rng(2)
     w = rng.normal(0, 0.3, n * 7 + 5)
-    ref = np.cumsum(np.tile([[0.05], [0.0], [0.02]], (1, n + 1)), axis=1)
+    ref = _ugv_refs(n)
     block = (np.array(with_value.build_qp_data_function()(w, w[:5], ref, theta)[0]) -
              np.array(without.build_qp_data_function()(w, w[:5], ref, theta)[0]))[n * 7 :, n * 7 :]  # fmt: skip
     x, s = ca.SX.sym("x", 5), ca.SX.sym("s", 5)
@@ -237,7 +245,7 @@ def test_difference_stages_reuse_the_last_nodes_hessian_through_each_nodes_input
     solver = MpcSolver(model, settings, CONCAVE)
     rng = np.random.default_rng(5)
     w = rng.normal(0, 0.3, n * 7 + 5)
-    ref = np.cumsum(np.tile([[0.05], [0.0], [0.02]], (1, n + 1)), axis=1)
+    ref = _ugv_refs(n)
     hess = np.array(solver.build_qp_data_function()(w, w[:5], ref, theta)[0])
     x, s = ca.SX.sym("x", 5), ca.SX.sym("s", 5)
     hess_v = ca.Function("H", [s], [ca.hessian(casadi_value_expr(CONCAVE, s, ca.DM(theta)), s)[0]])

@@ -8,6 +8,7 @@ import casadi as ca
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 from sb3_dvmpc.mpc import MpcSettings, MpcSolver, PredictionModel, check_prediction_model
 from ugv_envs.model import control_point
@@ -34,17 +35,60 @@ def test_split_observation_places_the_control_point_at_the_error() -> None:
     px, py = control_point(x0, model.params)
     assert (px, py, x0[2]) == pytest.approx(tuple(obs[:3]), abs=1e-6)
     np.testing.assert_allclose(x0[3:], obs[5:7], atol=1e-7)
-    assert ref.shape == (21, 3) and np.all(ref[0] == 0)
-    np.testing.assert_allclose(ref[1:].ravel(), obs[7:], atol=1e-7)
+    assert ref.shape == (21, 5) and np.all(ref[0, :3] == 0)
+    np.testing.assert_allclose(ref[1:, :3].ravel(), obs[7:], atol=1e-7)
     with pytest.raises(ValueError, match="1..20"):
         model.split_observation(obs, 21)
+
+
+def test_reference_rates_by_hand() -> None:
+    """A preview along a circle of radius 2 m at 0.5 m/s: speed 0.5 m/s, turn rate 0.25 rad/s at every stage; the
+    last stage of a full-length horizon repeats the rate before it."""
+    model = UGVPredictionModel(preview_steps=4)
+    t = 0.1 * np.arange(1, 5)
+    angle = 0.25 * t
+    preview = np.column_stack([2 * np.sin(angle), 2 * (1 - np.cos(angle)), angle]).ravel()
+    obs = np.concatenate([[0.1, -0.2, 0.05, 0.4, 0.3], [0.45, 0.2], preview])
+    chord = 2 * 2 * np.sin(0.025 / 2) / 0.1  # |P_(k+1) - P_k| / dt on the circle
+    for horizon in (2, 4):
+        _, ref = model.split_observation(obs, horizon)
+        np.testing.assert_allclose(ref[:, 3], chord, rtol=1e-6)
+        np.testing.assert_allclose(ref[:, 4], 0.25, rtol=1e-6)
+    # The value input: the command (0.45, 0.2) relative to those rates.
+    np.testing.assert_allclose(model.value_input_from_obs(obs), [0.1, -0.2, 0.05, 0.45 - chord, 0.2 - 0.25], atol=1e-6)
+    absolute = UGVPredictionModel(preview_steps=4, value_rates="absolute")
+    np.testing.assert_allclose(absolute.value_input_from_obs(obs), [0.1, -0.2, 0.05, 0.45, 0.2])
+    assert model.value_input_goal == (0.0,) * 5 and absolute.value_input_goal == (0.0, 0.0, 0.0, 0.5, 0.0)
+    with pytest.raises(ValueError, match="value_rates"):
+        UGVPredictionModel(value_rates="curvature")
+
+
+def test_unpickled_old_model_keeps_absolute_rates() -> None:
+    model = UGVPredictionModel()
+    state = dict(model.__dict__)
+    del state["value_rates"]  # a model pickled before the option
+    old = UGVPredictionModel.__new__(UGVPredictionModel)
+    old.__setstate__(state)
+    assert old.value_rates == "absolute"
+
+
+def test_value_input_torch_matches_numpy() -> None:
+    env = _env(path="random")
+    model = env.unwrapped.prediction_model()
+    obs, _ = env.reset(seed=4)
+    batch = np.stack([obs, env.step(np.array([0.3, 0.5]))[0]])
+    np.testing.assert_allclose(
+        model.value_input_from_obs(torch.as_tensor(batch)).numpy(), model.value_input_from_obs(batch), atol=1e-6
+    )
+
+
 
 
 def test_value_input_and_reward_match_the_env() -> None:
     for reward in ("dense", "sparse"):
         env = _env(path="random", reward=reward)
         model = env.unwrapped.prediction_model()
-        x, u, r = ca.SX.sym("x", 5), ca.SX.sym("u", 2), ca.SX.sym("r", 3)
+        x, u, r = ca.SX.sym("x", 5), ca.SX.sym("u", 2), ca.SX.sym("r", model.nr)
         value_input = ca.Function("s", [x, r], [model.value_input(x, r)])
         reward_fn = ca.Function("rw", [x, u, r], [model.reward(x, u, r)])
         obs, _ = env.reset(seed=1)

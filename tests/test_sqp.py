@@ -144,7 +144,7 @@ def test_sqp_iterations_reduce_the_exact_objective() -> None:
     env = _env(path="straight")
     obs, _ = env.reset(seed=0)
     builder = CostBuilder(model, MpcSettings(mode="tdmpc"), SPEC)
-    xs, us, ref, th = ca.MX.sym("x", 5, 21), ca.MX.sym("u", 2, 20), ca.MX.sym("r", 3, 21), ca.MX.sym("t", SPEC.n_params)
+    xs, us, ref, th = ca.MX.sym("x", 5, 21), ca.MX.sym("u", 2, 20), ca.MX.sym("r", model.nr, 21), ca.MX.sym("t", SPEC.n_params)
     objective = ca.Function("J", [xs, us, ref, th], [builder.objective(xs, us, ref, th)])
     theta = _theta(3)
     _, refs = model.split_observation(obs, 20)
@@ -298,7 +298,8 @@ def test_cold_start_matches_a_warm_rti_step() -> None:
     warm = solver.step(obs)
     cold = _solver("tdmpc").step(obs)
     assert warm.warm_started and not cold.warm_started
-    np.testing.assert_allclose(cold.action, warm.action, atol=0.02)
+    # One RTI step is not converged either (more cold iterations move further from it), hence the tolerance.
+    np.testing.assert_allclose(cold.action, warm.action, atol=0.03)
 
 
 def test_a_failed_warm_step_falls_back_to_the_shifted_plan() -> None:
@@ -401,7 +402,7 @@ def test_input_damping_adds_to_the_input_diagonal_only(mode: str) -> None:
     model = UGVPredictionModel()
     nx, nu, n = model.nx, model.nu, 6
     rng = np.random.default_rng(0)
-    point = [rng.normal(size=n * (nx + nu) + nx) * 0.3, rng.normal(size=nx) * 0.3, rng.normal(size=(3, n + 1)) * 0.3]
+    point = [rng.normal(size=n * (nx + nu) + nx) * 0.3, rng.normal(size=nx) * 0.3, rng.normal(size=(model.nr, n + 1)) * 0.3]
 
     def qp(damping: float) -> list[np.ndarray]:
         solver = MpcSolver(model, MpcSettings(mode=mode, horizon=n, input_damping=damping), SPEC)

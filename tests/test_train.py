@@ -51,7 +51,7 @@ def test_n_step_target_equals_hand_computation(done_at):
         k = stop - i + 1
         expected = sum(gamma**j * -(i + j + 1) / 10 for j in range(k))
         if stop != done_at:
-            s_k = th.as_tensor(obs_seq[i + k][[0, 1, 2, 5, 6]])
+            s_k = model.policy.value_input(th.as_tensor(obs_seq[i + k]))
             expected += gamma**k * model.policy.value_target(s_k).item()
         got = model.n_step_target(data).numpy()
         # Both halves (stored and mirrored) have the same target when the value is mirror-symmetric; here the net

@@ -11,10 +11,20 @@ measurement: the nominal model has no lag, so in it the velocity is the command,
 ``v + a dt`` must continue the last one rather than the lagging measurement. The input is ``u = [a, alpha]``. The
 stage reference ``ref[k] = (x_r, y_r, psi_r)`` is the preview pose k (``ref[0] = 0``).
 
+Stage reference
+---------------
+``ref[k] = (x_r, y_r, psi_r, v_r, omega_r)``: the preview pose k and the reference's own speed and turn rate over the
+step that follows it, ``v_r = |P_(k+1) - P_k| / dt`` and ``omega_r = (psi_(k+1) - psi_k) / dt`` (the last stage
+repeats the rate before it when the preview ends there).
+
 Value input
 -----------
-``[x_e, y_e, psi_e, v, omega]``: the Frenet error of the control point P w.r.t. the stage's reference pose, and the
-MPC's velocity states. On an observation that is ``obs[..., [0, 1, 2, 5, 6]]``.
+``[x_e, y_e, psi_e, v - v_r, omega - omega_r]`` (``value_rates="relative"``, the default): the Frenet error of the
+control point P w.r.t. the stage's reference pose, and the MPC's velocity states relative to the reference's motion.
+The task's goal is then one point, the origin, on every path: on a curve the robot is on target when it turns at the
+path's rate, and a value whose peak sits at ``omega = 0`` (the absolute rates, ``value_rates="absolute"``, the design
+before) draws a DMPC plan, which follows the value alone, inside every turn. On an observation the rates are those of
+preview pose 1, the command's ``obs[5:7]`` relative to them.
 """
 
 from __future__ import annotations
@@ -32,7 +42,9 @@ from ugv_envs.paths import V_REF
 from ugv_envs.rewards import REWARD_FUNCTIONS, REWARD_TYPES
 
 VALUE_INDEX: tuple[int, ...] = (0, 1, 2, 5, 6)
-"""Observation entries that form the value input."""
+"""Observation entries that form the value input (the last two relative to the reference's rates, see the module)."""
+VALUE_RATES: tuple[str, ...] = ("relative", "absolute")
+"""How the value input carries the velocities: relative to the reference's speed and turn rate, or as they are."""
 
 # Expert MPC weights, on the tracking error [x_e, y_e, psi_e, v - v_ref, omega - omega_ref] and the inputs [a, alpha]
 # (Q_N = Q), tuned at tau = 0 on every evaluation path (benchmarks/classic_tracking.py --tune). Near its optimum the
@@ -51,37 +63,60 @@ class UGVPredictionModel:
     :param params: the robot's physical parameters (the env's)
     :param preview_steps: the env's preview length P; the longest horizon the observation supports
     :param reward: ``"dense"`` (``-(x_e^2 + y_e^2)``, differentiable) or ``"sparse"`` (``-0.5`` outside the 0.1 m box)
+    :param value_rates: ``"relative"`` (the value input's velocities relative to the reference's, so that the goal is
+        the origin on every path) or ``"absolute"`` (the velocities as they are, the design before; see the module)
     """
 
     nx: int = NX
     nu: int = NU
-    nr: int = 3
+    nr: int = 5
     n_value: int = 5
     value_input_scale: tuple[float, ...] = (0.5, 0.5, 1.0, 0.5, 1.0)
     """Typical magnitudes of the value input, a suggested ``ValueSpec.input_scale``."""
-    value_input_goal: tuple[float, ...] = (0.0, 0.0, 0.0, V_REF, 0.0)
-    """The value input of the tracking goal: the control point on the reference pose, with its heading, at the
-    reference speed, not turning (the mirror image of itself)."""
 
-    def __init__(self, params: UnicycleParams | None = None, preview_steps: int = 20, reward: str = "dense") -> None:
+    def __init__(
+        self,
+        params: UnicycleParams | None = None,
+        preview_steps: int = 20,
+        reward: str = "dense",
+        value_rates: str = "relative",
+    ) -> None:
         if reward not in REWARD_TYPES:
             raise ValueError(f"reward={reward!r} is not allowed; allowed: {REWARD_TYPES}.")
         if isinstance(preview_steps, bool) or not isinstance(preview_steps, (int, np.integer)) or preview_steps < 1:
             raise ValueError(f"preview_steps={preview_steps!r} must be an int >= 1.")
+        if value_rates not in VALUE_RATES:
+            raise ValueError(f"value_rates={value_rates!r} is not allowed; allowed: {VALUE_RATES}.")
         self.params = params if params is not None else UnicycleParams()
         self.preview_steps = int(preview_steps)
         self.reward_type = reward
+        self.value_rates = value_rates
+
+    @property
+    def value_input_goal(self) -> tuple[float, ...]:
+        """The value input of the tracking goal: the control point on the reference pose, with its heading, moving
+        as the reference does (the mirror image of itself): the origin with relative rates, ``v = V_REF`` and
+        ``omega = 0`` with absolute ones."""
+        return (0.0, 0.0, 0.0, 0.0, 0.0) if self.value_rates == "relative" else (0.0, 0.0, 0.0, V_REF, 0.0)
+
+    def _key(self) -> tuple[Any, ...]:
+        return (self.params, self.preview_steps, self.reward_type, self.value_rates)
 
     def __repr__(self) -> str:
-        return f"UGVPredictionModel(params={self.params!r}, preview_steps={self.preview_steps}, reward={self.reward_type!r})"
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, UGVPredictionModel) and (
-            (self.params, self.preview_steps, self.reward_type) == (other.params, other.preview_steps, other.reward_type)
+        return (
+            f"UGVPredictionModel(params={self.params!r}, preview_steps={self.preview_steps}, reward={self.reward_type!r}, "
+            f"value_rates={self.value_rates!r})"
         )
 
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, UGVPredictionModel) and self._key() == other._key()
+
     def __hash__(self) -> int:
-        return hash((self.params, self.preview_steps, self.reward_type))
+        return hash(self._key())
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Models pickled before value_rates existed read the velocities as they are.
+        self.__dict__.update({"value_rates": "absolute", **state})
 
     @property
     def dt(self) -> float:
@@ -122,16 +157,22 @@ class UGVPredictionModel:
         return obs
 
     def split_observation(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
-        """Initial MPC state ``(5,)`` (axle centre in the reference frame, last command) and references ``(N+1, 3)``."""
+        """Initial MPC state ``(5,)`` (axle centre in the reference frame, last command) and references ``(N+1, 5)``:
+        the preview poses and the reference's rates after each (see the module)."""
         if not 1 <= horizon <= self.preview_steps:
             raise ValueError(f"horizon={horizon} is outside the allowed range 1..{self.preview_steps} (the preview length).")
         obs = self._check_obs(obs)
         x_e, y_e, psi_e = obs[0], obs[1], obs[2]
         l = self.params.l  # noqa: E741
         x0 = np.array([x_e - l * math.cos(psi_e), y_e - l * math.sin(psi_e), psi_e, obs[CMD_SLICE][0], obs[CMD_SLICE][1]])
-        ref = np.zeros((horizon + 1, 3))
-        ref[1:] = obs[PREVIEW_START : PREVIEW_START + 3 * horizon].reshape(horizon, 3)
-        return x0, ref
+        n_poses = min(horizon + 1, self.preview_steps)  # poses 1..n_poses after the current one (0)
+        poses = np.zeros((n_poses + 1, 3))  # (n_poses + 1, 3)
+        poses[1:] = obs[PREVIEW_START : PREVIEW_START + 3 * n_poses].reshape(n_poses, 3)
+        step = np.diff(poses, axis=0)  # (n_poses, 3): the step after each pose
+        rates = np.column_stack([np.hypot(step[:, 0], step[:, 1]), step[:, 2]]) / self.params.dt
+        if n_poses == horizon:  # the preview ends at stage N: it keeps the rate before it
+            rates = np.vstack([rates, rates[-1:]])
+        return x0, np.hstack([poses[: horizon + 1], rates[: horizon + 1]])
 
     # ---- the task ------------------------------------------------------------------------------------------------
 
@@ -145,13 +186,22 @@ class UGVPredictionModel:
         return c * dx + s * dy, -s * dx + c * dy, ca.atan2(ca.sin(dpsi), ca.cos(dpsi))
 
     def value_input(self, x: ca.SX, ref: ca.SX) -> ca.SX:
-        """``[x_e, y_e, psi_e, v, omega]`` of a predicted state w.r.t. its stage reference."""
+        """``[x_e, y_e, psi_e, v - v_r, omega - omega_r]`` of a predicted state w.r.t. its stage reference (without
+        the ``- v_r``, ``- omega_r`` with ``value_rates="absolute"``)."""
         x_e, y_e, psi_e = self._frenet(x, ref)
-        return ca.vertcat(x_e, y_e, psi_e, x[3], x[4])
+        if self.value_rates == "absolute":
+            return ca.vertcat(x_e, y_e, psi_e, x[3], x[4])
+        return ca.vertcat(x_e, y_e, psi_e, x[3] - ref[3], x[4] - ref[4])
 
     def value_input_from_obs(self, obs: Any) -> Any:
-        """``obs[..., [0, 1, 2, 5, 6]]`` for numpy arrays or torch tensors ``(..., obs_dim)``."""
-        return obs[..., list(VALUE_INDEX)]
+        """``obs[..., [0, 1, 2, 5, 6]]`` with the last two relative to the rates of preview pose 1 (see the module),
+        for numpy arrays or torch tensors ``(..., obs_dim)``."""
+        s = obs[..., list(VALUE_INDEX)]  # a copy (advanced indexing), numpy or torch: safe to write into
+        if self.value_rates == "relative":
+            first = obs[..., PREVIEW_START : PREVIEW_START + 3]  # (..., 3): pose 1 in the current frame
+            s[..., 3] -= (first[..., 0] ** 2 + first[..., 1] ** 2) ** 0.5 / self.params.dt
+            s[..., 4] -= first[..., 2] / self.params.dt
+        return s
 
     def reward_residuals(self, x: ca.SX, u: ca.SX, ref: ca.SX) -> ca.SX | None:
         """``r`` with ``reward = -|r|^2`` (the dense reward is least squares in ``(x_e, y_e)``), else ``None``."""
@@ -235,15 +285,20 @@ class UGVPredictionModel:
     # ---- CasADi forms of the per-step maps (optional members of the interface: MpcSolver's fused fast path) ----------
 
     def observation_function(self, horizon: int) -> ca.Function:
-        """``split_observation`` as ``Function([obs (obs_dim,)], [x0 (5,), ref (3, horizon + 1)])``."""
+        """``split_observation`` as ``Function([obs (obs_dim,)], [x0 (5,), ref (5, horizon + 1)])``."""
         if not 1 <= horizon <= self.preview_steps:
             raise ValueError(f"horizon={horizon} is outside the allowed range 1..{self.preview_steps} (the preview length).")
         obs = ca.SX.sym("obs", self.obs_dim)
         l = self.params.l  # noqa: E741
         x0 = ca.vertcat(obs[0] - l * ca.cos(obs[2]), obs[1] - l * ca.sin(obs[2]), obs[2], obs[CMD_SLICE])
+        n_poses = min(horizon + 1, self.preview_steps)
         # The preview is interleaved pose by pose: read column-major, column j - 1 is pose j.
-        preview = ca.reshape(obs[PREVIEW_START : PREVIEW_START + 3 * horizon], 3, horizon)
-        ref = ca.horzcat(ca.SX.zeros(3, 1), preview)
+        poses = ca.horzcat(ca.SX.zeros(3, 1), ca.reshape(obs[PREVIEW_START : PREVIEW_START + 3 * n_poses], 3, n_poses))
+        step = poses[:, 1:] - poses[:, :-1]  # (3, n_poses)
+        rates = ca.vertcat(ca.sqrt(step[0, :] ** 2 + step[1, :] ** 2), step[2, :]) / self.params.dt
+        if n_poses == horizon:
+            rates = ca.horzcat(rates, rates[:, -1])
+        ref = ca.vertcat(poses[:, : horizon + 1], rates[:, : horizon + 1])
         return ca.Function("split_observation", [obs], [x0, ref], ["obs"], ["x0", "ref"])
 
     def shift_function(self, n_states: int) -> ca.Function:

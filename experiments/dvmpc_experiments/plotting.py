@@ -66,24 +66,30 @@ def value_on_grid(model: Any, a: np.ndarray, b: np.ndarray, axes: tuple[int, int
 
 XS = np.linspace(-1.0, 1.0, 81)
 """The x_e and y_e grid of the value pictures, in m."""
-V_REF_STATE = (0.0, 0.0, 0.0, 0.5, 0.0)
-"""The value input where only the plotted entries vary: on the reference, at v_ref = 0.5 m/s, not turning."""
+
+
+def goal_state(model: Any) -> tuple[float, ...]:
+    """The value input where only the plotted entries vary: the model's goal (on the reference, moving as it does;
+    with the UGV's relative rates the origin, with absolute ones v = v_ref = 0.5 m/s and omega = 0)."""
+    return tuple(float(g) for g in model.policy.prediction_model.value_input_goal)
 
 
 def plot_value(model: Any, out_file: Path) -> None:
     """V over (x_e, y_e) at psi_e = 0, v = v_ref, omega = 0 (the paper's Figure 3), and over (x_e, v) at y_e = psi_e =
     omega = 0, where the along-path ridge lies."""
     plt = pyplot()
-    vs = np.linspace(-0.5, 1.0, 61)
+    base = goal_state(model)
+    vs = base[3] + np.linspace(-1.0, 0.5, 61)  # v from -0.5 to 1.0 m/s at the reference speed 0.5 m/s
     X, Y = np.meshgrid(XS, XS)
-    V = value_on_grid(model, XS, XS, (0, 1), V_REF_STATE)
+    V = value_on_grid(model, XS, XS, (0, 1), base)
     XV, VV = np.meshgrid(XS, vs)
-    V_v = value_on_grid(model, XS, vs, (0, 3), V_REF_STATE)
+    V_v = value_on_grid(model, XS, vs, (0, 3), base)
     fig = plt.figure(figsize=(16, 4.6))
     ax = fig.add_subplot(1, 3, 1, projection="3d")
     ax.plot_surface(X, Y, V, cmap="viridis", linewidth=0)
-    ax.set(xlabel="x_e [m]", ylabel="y_e [m]", zlabel="V", title="psi_e = 0, v = 0.5 m/s, omega = 0")
-    for k, (A, B, C, ylabel) in enumerate(((X, Y, V, "y_e [m]"), (XV, VV, V_v, "v [m/s]"))):
+    ax.set(xlabel="x_e [m]", ylabel="y_e [m]", zlabel="V", title="psi_e = 0, moving as the reference")
+    v_label = "v - v_ref [m/s]" if base[3] == 0 else "v [m/s]"
+    for k, (A, B, C, ylabel) in enumerate(((X, Y, V, "y_e [m]"), (XV, VV, V_v, v_label))):
         axk = fig.add_subplot(1, 3, k + 2)
         cs = axk.contourf(A, B, C, levels=20, cmap="viridis")
         fig.colorbar(cs, ax=axk)
@@ -92,7 +98,7 @@ def plot_value(model: Any, out_file: Path) -> None:
         axk.set(xlabel="x_e [m]", ylabel=ylabel)
         axk.legend(fontsize=8, loc="lower right")
     fig.axes[-2].set_title("y_e = psi_e = omega = 0")
-    fig.suptitle("Learned value V(x_e, y_e, psi_e, v, omega)")
+    fig.suptitle("Learned value V(x_e, y_e, psi_e, v, omega) (rates relative to the reference's where the model says so)")
     _save(fig, out_file)
 
 
@@ -103,7 +109,7 @@ def plot_value_surfaces(models: Mapping[str, Any], out_file: Path) -> None:
     fig = plt.figure(figsize=(6 * len(models), 4.8))
     X, Y = np.meshgrid(XS, XS)
     for k, (name, model) in enumerate(models.items()):
-        V = value_on_grid(model, XS, XS, (0, 1), V_REF_STATE)
+        V = value_on_grid(model, XS, XS, (0, 1), goal_state(model))
         ax = fig.add_subplot(1, len(models), k + 1, projection="3d")
         ax.plot_surface(X, Y, V, cmap="viridis", linewidth=0)
         box = np.array([[-BOX, -BOX], [BOX, -BOX], [BOX, BOX], [-BOX, BOX], [-BOX, -BOX]])

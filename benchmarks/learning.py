@@ -16,6 +16,7 @@ Examples (the presets set reward, tau, steps and modes; ``--algo``/``--policy``/
     python benchmarks/learning.py target2 --eval reward_weight=1.0 --tag t2_rw1
     python benchmarks/learning.py target4 --env init_lateral=0.2 --tag t4_narrow   # training starts only
     python benchmarks/learning.py target4 --algo action_noise_std=0.1 --tag t4_noise  # Gaussian exploration noise
+    python benchmarks/learning.py target2 --no-goal-hint --tag t2_no_hint  # the model without value_input_goal
 
 Knob values are parsed as Python literals (``net_arch=[64,64]``, ``mode='dmpc'``).
 """
@@ -40,6 +41,7 @@ from stable_baselines3.common.noise import NormalActionNoise
 
 from dvmpc_experiments.config import SPARSE_ENVELOPE
 from dvmpc_experiments.evaluation import ENV_IDS, EVAL_PATHS, baseline_policy, episode_scores, eval_episodes, evaluate
+from dvmpc_experiments.hintless import without_goal
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.evaluation import CurveCallback
 from sb3_dvmpc.policies import DEFAULT_HORIZON
@@ -120,6 +122,8 @@ def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
     th.set_num_threads(1)
     env = gym.make(ENV_IDS[cfg["reward"]], **{**cfg.get("env", {}), "path": "random", "turn_time_constant": cfg["tau"]})
     policy_kwargs = {**cfg["policy"], "mode": cfg["train_mode"]}
+    if not cfg.get("goal_hint", True):  # the env's own model without value_input_goal: the goal comes from the reward
+        policy_kwargs["prediction_model"] = without_goal(env.unwrapped.prediction_model())
     algo = dict(cfg["algo"])
     noise_std = algo.pop("action_noise_std", 0.0)
     if noise_std > 0:  # Gaussian exploration noise on the normalised action (SB3's NormalActionNoise)
@@ -281,6 +285,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--tag", default=None, help="name of this run in learning.json (default: the preset)")
     parser.add_argument("--save-dir", default=None, help="save each seed's model here (for benchmarks/diagnose.py)")
     parser.add_argument("--no-untrained", action="store_true", help="skip scoring the untrained value (the control)")
+    parser.add_argument("--no-goal-hint", action="store_true",
+                        help="train with the env's prediction model without value_input_goal (dvmpc_experiments.hintless)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON file the run is merged into")
     args = parser.parse_args(argv)
 
@@ -298,6 +304,7 @@ def main(argv: list[str] | None = None) -> None:
         curve_every=args.curve_every,
         save_dir=args.save_dir,
         untrained=not args.no_untrained,
+        goal_hint=not args.no_goal_hint,
         tag=args.tag or args.preset,
         preset=args.preset,
         command=" ".join(["python benchmarks/learning.py", *(argv if argv is not None else sys.argv[1:])]),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import pathlib
 import warnings
@@ -9,6 +10,7 @@ from collections import deque
 from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -20,6 +22,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayB
 from stable_baselines3.common.utils import polyak_update, safe_mean
 
 from sb3_dvmpc.buffers import SymmetricNStepReplayBuffer
+from sb3_dvmpc.gate import ActorGate
 from sb3_dvmpc.policies import MpcPolicy
 
 SelfDVMPC = TypeVar("SelfDVMPC", bound="DVMPC")
@@ -79,6 +82,16 @@ class DVMPC(OffPolicyAlgorithm):
         in every input dimension, >= 0
     :param mirror: Augment the replay samples with the prediction model's symmetry maps (only used when
         ``replay_buffer_class`` is ``None``; no effect if the model has no ``mirror_obs``)
+    :param gate_every: Gate the actor's updates (see :mod:`sb3_dvmpc.gate`): every this many env steps the critic's
+        weights are tried on ``gate_episodes`` fixed starts of ``gate_env`` against the weights the MPC acts with, and
+        taken only if their mean return is no worse than the best accepted one; between gates the MPC keeps its
+        weights while the critic learns. 0 (the default) passes the critic's weights to the MPC after every update,
+        the paper's algorithm.
+    :param gate_episodes: Episodes of each gate evaluation
+    :param gate_tolerance: How far a candidate's mean return may fall below the best accepted one, as a fraction of
+        its magnitude (>= 0)
+    :param gate_env: The env the gate drives (a fresh one, never the training env); ``None`` makes one with
+        ``gymnasium.make`` from the training env's spec
     :param torch_threads: CPU threads torch may use during ``learn()`` (restored afterwards). The critic is tiny, so
         a second thread adds synchronisation and no speed, and competes with the MPC and other processes for the
         cores; ``None`` keeps torch's setting.
@@ -125,6 +138,10 @@ class DVMPC(OffPolicyAlgorithm):
         value_prior_weight: float = 0.0,
         value_prior_margin: float = 0.5,
         mirror: bool = True,
+        gate_every: int = 0,
+        gate_episodes: int = 3,
+        gate_tolerance: float = 0.0,
+        gate_env: gym.Env | None = None,
         torch_threads: int | None = 1,
         action_noise: ActionNoise | None = None,
         replay_buffer_class: type[ReplayBuffer] | None = None,
@@ -153,6 +170,10 @@ class DVMPC(OffPolicyAlgorithm):
         self.value_prior_weight = float(value_prior_weight)
         self.value_prior_margin = float(value_prior_margin)
         self.mirror = bool(mirror)
+        self.gate_every, self.gate_episodes, self.gate_tolerance = int(gate_every), int(gate_episodes), float(gate_tolerance)
+        self.gate_env = gate_env
+        self.gate: ActorGate | None = None
+        """The gate's state (its measured returns, decisions and env steps) once it has run."""
         self.torch_threads = torch_threads
         if _init_setup_model:
             self._setup_model()
@@ -173,13 +194,17 @@ class DVMPC(OffPolicyAlgorithm):
             "batch_size": isinstance(batch_size, int) and batch_size >= 1,
             "learning_starts": isinstance(args["learning_starts"], int) and args["learning_starts"] >= 0,
             "torch_threads": threads is None or (isinstance(threads, int) and threads >= 1),
+            "gate_every": isinstance(args["gate_every"], int) and args["gate_every"] >= 0,
+            "gate_episodes": isinstance(args["gate_episodes"], int) and args["gate_episodes"] >= 1,
+            "gate_tolerance": args["gate_tolerance"] >= 0.0,
         }
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(
                     f"DVMPC {name}={args[name]!r} is invalid: gamma and tau in (0, 1], n_steps and batch_size "
-                    "ints >= 1, beta, weight_decay, value_prior_weight, value_prior_margin >= 0, learning_starts an "
-                    "int >= 0, torch_threads None or an int >= 1."
+                    "ints >= 1, beta, weight_decay, value_prior_weight, value_prior_margin, gate_tolerance >= 0, "
+                    "learning_starts and gate_every ints >= 0, gate_episodes an int >= 1, torch_threads None or an "
+                    "int >= 1."
                 )
 
     # ------------------------------------------------------------------ set-up
@@ -387,14 +412,51 @@ class DVMPC(OffPolicyAlgorithm):
             if self.value_prior_weight > 0:
                 logs.setdefault("value_prior", []).append(parts["prior"].item())
         self.policy.set_training_mode(False)
-        try:
-            self.policy.sync_mpc()
-        except FloatingPointError as e:
-            raise FloatingPointError(f"{e} (after update {self._n_updates}). {_DIVERGENCE_HINT}") from e
+        if self.gate_every > 0:
+            self._maybe_gate()
+        else:
+            try:
+                self.policy.sync_mpc()
+            except FloatingPointError as e:
+                raise FloatingPointError(f"{e} (after update {self._n_updates}). {_DIVERGENCE_HINT}") from e
         self.logger.record("train/n_updates", self._n_updates)
         for key, values in logs.items():
             if values:
                 self.logger.record(f"train/{key}", float(np.mean(values)))
+
+    def _make_gate(self) -> ActorGate:
+        env = self.gate_env
+        if env is None:
+            spec = self.env.get_attr("spec")[0] if self.env is not None else None
+            if spec is None:
+                raise ValueError("gate_every > 0 needs gate_env, or a training env made by gymnasium.make (with a spec).")
+            # The training env's own arguments, time limit and wrappers, but not the ones gymnasium cannot re-create
+            # (no recorded arguments, such as SB3's Monitor, which the gate does not need).
+            wrappers = tuple(w for w in spec.additional_wrappers if w.kwargs is not None)
+            env = gym.make(dataclasses.replace(spec, additional_wrappers=wrappers))
+        # Starts the training never draws from the same generator: the seed's own block, far from evaluation seeds.
+        seed = 1_000_003 * (1 + (self.seed or 0)) % 2**31
+        return ActorGate(env, self.gate_episodes, seed, self.gate_tolerance)
+
+    def _maybe_gate(self) -> None:
+        """Run the gate when ``gate_every`` env steps have passed since the last one (see :mod:`sb3_dvmpc.gate`)."""
+        if self.gate is None:
+            self.gate = self._make_gate()
+        elif self.gate.env is None:  # a loaded model: the env is not saved
+            self.gate.env = self._make_gate().env
+        if self.gate.history and self.num_timesteps - self.gate.history[-1].steps < self.gate_every:
+            return
+        if not self.gate.history and self.num_timesteps < self.gate_every:
+            return
+        with th.random.fork_rng(devices=[]):  # the evaluator's construction must not move the training's generators
+            np_state = np.random.get_state()
+            decision = self.gate.decide(self.policy, self.num_timesteps)
+            np.random.set_state(np_state)
+        self.logger.record("gate/accepted", int(decision.accepted))
+        self.logger.record("gate/candidate_return", decision.candidate)
+        self.logger.record("gate/incumbent_return", decision.incumbent)
+        self.logger.record("gate/acceptances", sum(d.accepted for d in self.gate.history))
+        self.logger.record("gate/env_steps", self.gate.env_steps)
 
     # ------------------------------------------------------------------ SB3 plumbing
     def learn(
@@ -432,12 +494,14 @@ class DVMPC(OffPolicyAlgorithm):
         # The mode may have been switched after construction; the saved model reloads in the current one.
         self.policy_kwargs.update(self.policy.mpc_kwargs)
         self.policy_kwargs["mode"] = self.policy.mode
+        if self.policy.value_goal_derived:  # saved as given, so that the loaded policy neither derives nor warns again
+            self.policy_kwargs["value_input_offset"] = self.policy.value_input_offset
         super().save(path, exclude=exclude, include=include)
 
     def _excluded_save_params(self) -> list[str]:
         # The aliases are saved in the policy's state dict; episode accumulators belong to the running envs, which are
-        # not saved either.
-        return [*super()._excluded_save_params(), "critic", "critic_target", "_ep_sq_error", "_ep_steps"]
+        # not saved either, nor is the gate's env (the gate itself pickles without its env and evaluator).
+        return [*super()._excluded_save_params(), "critic", "critic_target", "_ep_sq_error", "_ep_steps", "gate_env"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         # The policy's state dict holds the critic and its target; the MPC is rebuilt from policy_kwargs.

@@ -13,6 +13,7 @@ The policy has no gradient through the actor: only the critic is trained (see :c
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,7 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
+from sb3_dvmpc.mpc.goal import derive_value_goal
 from sb3_dvmpc.mpc.interface import PredictionModel, check_prediction_model
 from sb3_dvmpc.mpc.result import MpcResult
 from sb3_dvmpc.mpc.settings import MpcSettings
@@ -68,6 +70,28 @@ def _floats_or_model(given: Any, model: PredictionModel, attribute: str) -> tupl
     return None if values is None else tuple(float(v) for v in values)
 
 
+def _derived_goal(model: PredictionModel, scale: tuple[float, ...] | None) -> tuple[float, ...] | None:
+    """The value's goal of a model that names none, from its reward (:mod:`sb3_dvmpc.mpc.goal`), with a warning that
+    says what was derived, or that nothing could be (the value is then centred at the origin of its input)."""
+    goal = derive_value_goal(model, None if scale is None else np.asarray(scale))
+    name = type(model).__name__
+    if goal is None:
+        warnings.warn(
+            f"{name} names no value_input_goal and its goal cannot be derived from its reward (not differentiable): "
+            "the value is centred at the origin of its input, and an untrained DMPC heads there. Give the model a "
+            "value_input_goal, or the policy value_input_offset.",
+            stacklevel=3,
+        )
+        return None
+    warnings.warn(
+        f"{name} names no value_input_goal: the value's goal is derived from the reward as its best steady state, "
+        f"value input {tuple(round(g, 6) for g in goal)}. Give the model a value_input_goal, or the policy "
+        "value_input_offset, to set it.",
+        stacklevel=3,
+    )
+    return goal
+
+
 class MpcPolicy(BasePolicy):
     """An MPC actor with a learned value critic (the paper's TDMPC/DMPC actor, or the Naive/Expert baselines).
 
@@ -88,10 +112,12 @@ class MpcPolicy(BasePolicy):
     :param value_input_scale: Fixed per-entry scale of the value input (``None``: the prediction model's
         ``value_input_scale`` attribute if it has one, else ones)
     :param value_input_offset: Fixed per-entry centre of the value input, and of the envelope (``None``: the
-        prediction model's ``value_input_goal`` attribute if it has one, else zeros). With the input-convex value the
-        untrained value peaks there.
+        prediction model's ``value_input_goal`` attribute if it has one, else the goal derived from its reward, its
+        best steady state (:mod:`sb3_dvmpc.mpc.goal`), with a warning; zeros where nothing can be derived). With the
+        input-convex value the untrained value peaks there.
     :param value_goal_peak: Put the value's global maximum at ``value_input_offset`` by construction (``"icnn"``
-        only; see :mod:`sb3_dvmpc.mpc.value`); ``None``: when the model names a goal and the value is input-convex.
+        only; see :mod:`sb3_dvmpc.mpc.value`); ``None``: when the value is input-convex and has a goal (named by the
+        model or derived from its reward).
         Where the value peaks is what DMPC steers to and what data pins down least: along the path the true value
         has a nearly flat ridge (ahead and slow is almost as good as on the reference), and a sparse reward's data
         say nothing about it until the robot happens into the box.
@@ -153,8 +179,14 @@ class MpcPolicy(BasePolicy):
         self.value_output_scale = float(value_output_scale)
         self.value_input_scale = _floats_or_model(value_input_scale, prediction_model, "value_input_scale")
         self.value_input_offset = _floats_or_model(value_input_offset, prediction_model, "value_input_goal")
+        named = self.value_input_offset is not None
+        if not named:
+            self.value_input_offset = _derived_goal(prediction_model, self.value_input_scale)
+        self.value_goal_derived = not named and self.value_input_offset is not None
+        """True if the value's goal was derived from the reward (DVMPC then saves it, so that a load does not
+        derive it again)."""
         if value_goal_peak is None:
-            value_goal_peak = value_architecture == "icnn" and hasattr(prediction_model, "value_input_goal")
+            value_goal_peak = value_architecture == "icnn" and (named or self.value_input_offset is not None)
         self.value_goal_peak = bool(value_goal_peak)
         self.value_spec = self._value_spec()
         self.value_net = ValueNet(self.value_spec)
@@ -162,6 +194,9 @@ class MpcPolicy(BasePolicy):
         self.value_target.load_state_dict(self.value_net.state_dict())
         self.value_target.requires_grad_(False)
         self.optimizer = self.optimizer_class(self.value_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        # The weights the MPC acts with (the MPC parameter order), saved with the policy: the critic's after every
+        # update, unless DVMPC gates the updates; then the last accepted ones.
+        self.register_buffer("actor_parameters", th.as_tensor(self.value_net.mpc_parameters()))
         self.solver = MpcSolver(prediction_model, self.settings, self.value_spec)
         self.last_results: list[MpcResult] = []
         """The MPC's result (plan, status, solve time) for each row of the last :meth:`predict` call."""
@@ -229,11 +264,18 @@ class MpcPolicy(BasePolicy):
         return policy
 
     def sync_mpc(self) -> None:
-        """Pass the critic's current weights to the MPC (a parameter update, no CasADi rebuild).
+        """Make the critic's current weights the actor's and pass them to the MPC (a parameter update, no rebuild).
 
-        :raises FloatingPointError: if a weight is not finite; the MPC keeps its previous weights.
+        :raises FloatingPointError: if a weight is not finite; the actor and the MPC keep their previous weights.
         """
-        theta = self.value_net.mpc_parameters()
+        self.set_actor_parameters(self.value_net.mpc_parameters())
+
+    def set_actor_parameters(self, theta: np.ndarray) -> None:
+        """Make ``theta`` (the MPC parameter order, :meth:`ValueNet.mpc_parameters`) the weights the MPC acts with.
+
+        :raises FloatingPointError: if a weight is not finite; the actor and the MPC keep their previous weights.
+        """
+        theta = np.asarray(theta, dtype=np.float64)
         if not np.all(np.isfinite(theta)):
             raise FloatingPointError(
                 f"The critic has {int(np.sum(~np.isfinite(theta)))} non-finite weights; they were not written into the "
@@ -241,11 +283,19 @@ class MpcPolicy(BasePolicy):
                 "close to 1 (the n-step targets grow as 1/(1-gamma)); lower learning_rate, raise beta or lower gamma."
             )
         self.solver.set_value_parameters(theta)
+        self.actor_parameters.copy_(th.as_tensor(theta, dtype=self.actor_parameters.dtype))
 
     def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True, assign: bool = False) -> Any:  # type: ignore[override]
-        """Load the critic (and its target) and pass the weights to the MPC."""
+        """Load the critic, its target and the actor's weights, and pass the actor's to the MPC (a state dict saved
+        before the actor had weights of its own acts with its critic's)."""
+        state_dict = dict(state_dict)
+        old = "actor_parameters" not in state_dict
+        state_dict.setdefault("actor_parameters", self.actor_parameters)
         result = super().load_state_dict(state_dict, strict=strict, assign=assign)
-        self.sync_mpc()
+        if old:
+            self.sync_mpc()
+        else:
+            self.set_actor_parameters(self.actor_parameters.cpu().numpy())
         return result
 
     def value_input(self, obs: th.Tensor | np.ndarray) -> th.Tensor | np.ndarray:

@@ -50,6 +50,7 @@ from cartpole_envs.rewards import REWARD_FUNCTIONS
 from cartpole_envs.success import held_upright
 from dvmpc_experiments import plotting, sample_efficiency
 from dvmpc_experiments.config import Config
+from dvmpc_experiments.hintless import without_goal
 from dvmpc_experiments.report import jsonable, table, write
 from dvmpc_experiments.runs import schedule_seconds
 from sb3_dvmpc.evaluation import CurveCallback, mpc_policy, run_episode
@@ -75,6 +76,35 @@ def config_budget(algo: str, env_id: str) -> int:
     """``n_timesteps`` of the packaged config entry."""
     entries = yaml.safe_load(Path(config_path(algo) or "").read_text())
     return int(entries[env_id.split(":")[-1]]["n_timesteps"])
+
+
+def entry_hyperparams(algo: str, env_id: str, overrides: dict[str, Any], env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The hyperparameters that replace the config entry's for a variant: ``overrides`` as they are, except that a
+    ``policy_kwargs`` dict is merged into the entry's own (RL Zoo replaces an entry's ``policy_kwargs`` whole), and
+    ``"goal_hint": false`` gives the policy the env's prediction model without ``value_input_goal``."""
+    out = dict(overrides)
+    if not out.pop("goal_hint", True):
+        model = gym.make(env_id, **env_kwargs).unwrapped.prediction_model()
+        out["policy_kwargs"] = {**out.get("policy_kwargs", {}), "prediction_model": without_goal(model)}
+    if "policy_kwargs" in out:
+        entries = yaml.safe_load(Path(config_path(algo) or "").read_text())
+        given = entries[env_id.split(":")[-1]].get("policy_kwargs", "dict()")
+        base = eval(given, {"dict": dict}) if isinstance(given, str) else dict(given)  # noqa: S307 (our own config)
+        out["policy_kwargs"] = {**base, **out["policy_kwargs"]}
+    return out
+
+
+def add_variant(specs: dict[str, dict[str, Any]], text: str) -> str:
+    """Add a learner ``NAME`` from ``"NAME:BASE:JSON"``: learner ``BASE`` with the JSON's hyperparameters replacing its
+    config entry's (``"budget"`` and ``"every"`` set the run's own; ``"policy_kwargs"`` is merged, see
+    :func:`entry_hyperparams`). Returns the name."""
+    name, base, raw = (text.split(":", 2) + ["", ""])[:3]
+    if base not in specs or not name or name in specs:
+        raise SystemExit(f"--variant {text!r}: NAME:BASE:JSON with a new NAME and BASE one of {sorted(specs)}")
+    overrides = json.loads(raw or "{}")
+    spec = {**specs[base], **{k: overrides.pop(k) for k in ("budget", "every", "seeds") if k in overrides}}
+    specs[name] = {**spec, "overrides": overrides}
+    return name
 
 
 def learner_specs(quick: bool) -> dict[str, dict[str, Any]]:
@@ -172,8 +202,9 @@ def signature(learner: str, spec: dict[str, Any], env_kwargs: dict[str, Any], ev
     config entry it was built from (so that a changed config reruns it)."""
     entries = yaml.safe_load(Path(config_path(spec["algo"]) or "").read_text())
     entry = entries[spec["env_id"].split(":")[-1]]
-    return {"learner": learner, "budget": spec["budget"], "every": spec["every"], "env_kwargs": env_kwargs,
-            "eval_seeds": list(eval_seeds), "config_entry": entry}  # fmt: skip
+    sig = {"learner": learner, "budget": spec["budget"], "every": spec["every"], "env_kwargs": env_kwargs,
+           "eval_seeds": list(eval_seeds), "config_entry": entry}  # fmt: skip
+    return {**sig, "overrides": spec["overrides"]} if spec.get("overrides") else sig
 
 
 def train_seed(learner: str, spec: dict[str, Any], seed: int, env_kwargs: dict[str, Any], runs_dir: str) -> dict:
@@ -183,7 +214,9 @@ def train_seed(learner: str, spec: dict[str, Any], seed: int, env_kwargs: dict[s
     sig = signature(learner, spec, env_kwargs, eval_seeds)
     partial_path = run_file(Path(runs_dir), learner, seed, partial=True)
     with tempfile.TemporaryDirectory() as log_folder:  # RL Zoo's monitor files and config copy: not results
-        model = build_model(spec["algo"], spec["env_id"], log_folder, seed=seed, env_kwargs=env_kwargs or None)
+        hyperparams = entry_hyperparams(spec["algo"], spec["env_id"], spec.get("overrides", {}), env_kwargs)
+        model = build_model(spec["algo"], spec["env_id"], log_folder, seed=seed, env_kwargs=env_kwargs or None,
+                            hyperparams=hyperparams or None)  # fmt: skip
         policy = mpc_policy(model)
         untrained = value_surface(policy) if policy is not None else None
 
@@ -225,6 +258,9 @@ def finish_run(sig: dict, seed: int, model: Any, curve: CurveCallback, wall: flo
     if policy is not None:
         result["value_surface"] = {"untrained": untrained, "final": value_surface(policy)}
         result["train_mpc_failures"] = int(policy.solver.n_failures)
+    gate = getattr(model, "gate", None)
+    if gate is not None:  # the gated actor's decisions, and the env steps its evaluations took
+        result["gate"] = {"env_steps": gate.env_steps, "decisions": [vars(d) for d in gate.history]}
     return result
 
 
@@ -460,7 +496,7 @@ def run_learners(specs: dict[str, Any], learners: list[str], runs_dir: Path, env
 
 def experiment(out: Path, quick: bool = False, seeds: int | None = None, workers: int = 2,
                learners: list[str] | None = None, env_kwargs: dict[str, Any] | None = None,
-               no_train: bool = False) -> dict[str, Any]:  # fmt: skip
+               no_train: bool = False, variants: list[str] | None = None) -> dict[str, Any]:  # fmt: skip
     """Train (or reuse) the learners' runs, then write ``OUT/cartpole/cartpole.json``, ``cartpole.md`` and the PNGs.
 
     :param out: the experiments' output folder
@@ -470,10 +506,12 @@ def experiment(out: Path, quick: bool = False, seeds: int | None = None, workers
     :param learners: keys of :func:`learner_specs` (default: all but ``sac_sparse``)
     :param env_kwargs: arguments of every training and evaluation env (e.g. ``force_time_constant``)
     :param no_train: only the stored runs
+    :param variants: extra learners, ``"NAME:BASE:JSON"`` (see :func:`add_variant`), trained besides ``learners``
     """
     env_kwargs = env_kwargs or {}
     learners = learners or list(DEFAULT_LEARNERS)
     specs: dict[str, Any] = learner_specs(quick)
+    learners = [*learners, *(add_variant(specs, v) for v in variants or [])]
     for name in specs:
         specs[name]["seeds"] = seeds or specs[name]["seeds"]
     specs["eval_seeds"] = EVAL_SEEDS[:2] if quick else EVAL_SEEDS
@@ -517,6 +555,9 @@ def main(argv: list[str] | None = None) -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     parser.add_argument("--learners", nargs="+", default=list(DEFAULT_LEARNERS),
                         choices=["dvmpc_dense", "dmpc_sparse", "sac_dense", "sac_sparse"])  # fmt: skip
+    parser.add_argument("--variant", action="append", default=[], metavar="NAME:BASE:JSON",
+                        help='an extra learner: BASE with hyperparameters replaced, e.g. '
+                             '\'dmpc_sparse_n10:dmpc_sparse:{"policy_kwargs": {"horizon": 10}}\'')  # fmt: skip
     parser.add_argument("--seeds", type=int, default=None, help="seeds per learner (default: 5 DVMPC, 3 SAC)")
     parser.add_argument("--quick", action="store_true", help="smoke test: 1 seed, a few hundred steps, 2 starts")
     parser.add_argument("--no-train", action="store_true", help="only the stored runs (partial ones included)")
@@ -526,7 +567,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
     summary = experiment(args.out, args.quick, args.seeds, args.workers, args.learners, json.loads(args.env_kwargs),
-                         args.no_train)  # fmt: skip
+                         args.no_train, args.variant)  # fmt: skip
     print(markdown(summary))
     print(f"\n{time.perf_counter() - t0:.0f} s on {args.workers} workers (stored runs reused)")
 

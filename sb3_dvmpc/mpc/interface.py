@@ -118,7 +118,10 @@ class PredictionModel(Protocol):
     # value_input_scale: tuple[float, ...]   # typical magnitude of each value input (the net reads it scaled)
     # value_input_goal: tuple[float, ...]    # the value input where the task is done, if there is one such point (the
     #                                        # net's input is centred there, and the untrained input-convex value peaks
-    #                                        # there); must be a fixed point of mirror_obs when the model has one
+    #                                        # there); must be a fixed point of mirror_obs when the model has one.
+    #                                        # Absent: derived from a differentiable reward as its best steady state
+    #                                        # (sb3_dvmpc.mpc.goal), with a warning; write value_input in error
+    #                                        # coordinates (the goal of a reference at rest is the goal of any)
 
     # Optional: symmetry maps for replay augmentation. Absent means no augmentation.
     # def mirror_obs(self, obs: np.ndarray) -> np.ndarray: ...

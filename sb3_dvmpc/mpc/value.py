@@ -27,10 +27,11 @@ value alone, drives off the track there). With ``"icnn"`` and ``"nonpositive"``,
 local maxima apart from its global one, and it cannot rise again off the data once it falls. The envelope makes
 ``-V`` grow at least quadratically in every direction, so that ``V`` has a bounded maximiser (a concave value without
 it can still rise towards 0 linearly off the data). ``z``'s affine part moves the envelope's centre, so only its
-curvature is fixed. The input offset is the task's goal when the prediction model names one (``value_input_goal``),
-and the input-convex net's passthroughs start at zero: the untrained value then peaks at the goal (a weak,
-optimistic prior at the one place the task defines), so that a sparse-reward DMPC heads for the goal from its first
-episode instead of settling wherever an untrained net happens to peak.
+curvature is fixed. The input offset is the task's goal when the prediction model names one (``value_input_goal``;
+else the goal derived from its reward, :mod:`sb3_dvmpc.mpc.goal`), and the input-convex net's passthroughs start at
+zero: the untrained value then peaks at the goal (a weak, optimistic prior at the one place the task defines), so
+that a sparse-reward DMPC heads for the goal from its first episode instead of settling wherever an untrained net
+happens to peak.
 
 MPC parameter order (:meth:`ValueNet.mpc_parameters`): layer by layer from the input, each layer's weight matrix
 ``W`` ``(out, in)`` flattened row-major (torch's order), its bias ``(out,)``, then (``"icnn"``, layers after the first)

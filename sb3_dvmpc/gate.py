@@ -1,0 +1,95 @@
+"""Gated actor updates: the MPC takes the critic's new weights only where a paired evaluation shows them no worse.
+
+An MPC with a learned value can lose what its start could do: the value is fitted to the data the actor produced,
+and an actor that plans on a value fitted to its own failures fails more (the cart-pole's sparse DMPC falls from
+100% to 8% success so; see the README). Safe policy improvement (HCPI, Thomas et al., ICML 2015; SPIBB, Laroche et
+al., ICML 2019) accepts a new policy only where the data show it is no worse than the one it replaces. Here the
+check is a paired closed-loop evaluation: the candidate (the critic's current weights) and the incumbent (the weights
+the MPC acts with) drive the same episodes from the same seeded starts of a copy of the training env, and the
+candidate is taken when its mean return is no worse than the incumbent's, and than the best accepted so far, by more
+than a tolerance. The starts are the same at every gate, so the incumbent's returns are known from when it was
+accepted and each gate costs the candidate's episodes alone; they are real env steps, counted apart from the
+training steps (:attr:`ActorGate.env_steps`) and not stored in the replay buffer. The critic itself always learns:
+only the actor waits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_dvmpc.evaluation import run_episodes
+from sb3_dvmpc.policies import MpcPolicy
+
+
+@dataclass
+class GateDecision:
+    """One gate: the mean returns on the gate's starts and what was decided."""
+
+    steps: int
+    """The training env steps when the gate ran."""
+    candidate: float
+    incumbent: float
+    best: float
+    """The best mean return accepted so far (the start's included)."""
+    accepted: bool
+
+
+@dataclass
+class ActorGate:
+    """Paired evaluation of candidate actor weights against the incumbent's, on fixed seeded starts.
+
+    :param env: the env the episodes are driven on (a copy of the training env; it is reset here)
+    :param n_episodes: episodes per evaluation, from the seeds ``seed, seed + 1, ...``
+    :param seed: seed of the first start
+    :param tolerance: how far the candidate's mean return may fall below the best accepted one, as a fraction of
+        ``|best|`` (0: no worse at all; ties pass)
+    """
+
+    env: gym.Env
+    n_episodes: int
+    seed: int
+    tolerance: float = 0.0
+    evaluator: MpcPolicy | None = None
+    """A copy of the training policy whose MPC drives the gate's episodes (built at the first gate)."""
+    incumbent: float | None = None
+    """Mean return of the incumbent weights on the gate's starts (None until first measured)."""
+    best: float | None = None
+    env_steps: int = 0
+    """Env steps the gate's episodes have taken."""
+    history: list[GateDecision] = field(default_factory=list)
+
+    def mean_return(self, policy: MpcPolicy, theta: np.ndarray) -> float:
+        """Mean return of an MPC acting with ``theta`` on the gate's starts (the evaluator's MPC, warm starts dropped)."""
+        if self.evaluator is None:
+            self.evaluator = policy.clone()
+        self.evaluator.set_actor_parameters(theta)
+        self.evaluator.reset()
+        records = run_episodes(self.evaluator, self.env, self.n_episodes, seed=self.seed)
+        self.env_steps += sum(r.length for r in records)
+        return float(np.mean([r.episode_return for r in records]))
+
+    def decide(self, policy: MpcPolicy, steps: int) -> GateDecision:
+        """Evaluate the critic's current weights against the policy's actor weights; on acceptance, make them the
+        policy's actor weights. Returns what was decided (also appended to :attr:`history`)."""
+        if self.incumbent is None:
+            self.incumbent = self.mean_return(policy, policy.actor_parameters.cpu().numpy())
+            self.best = self.incumbent
+        assert self.best is not None
+        theta = policy.value_net.mpc_parameters()
+        candidate = self.mean_return(policy, theta) if np.all(np.isfinite(theta)) else -np.inf
+        slack = self.tolerance * abs(self.best)
+        accepted = bool(candidate >= self.best - slack)  # the incumbent is never above the best
+        decision = GateDecision(steps, candidate, self.incumbent, self.best, accepted)
+        if accepted:
+            policy.set_actor_parameters(theta)
+            self.incumbent, self.best = candidate, max(self.best, candidate)
+        self.history.append(decision)
+        return decision
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The env and the evaluator's MPC are rebuilt, not pickled; the measured returns and the history are kept.
+        return {**self.__dict__, "env": None, "evaluator": None}

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from dvmpc_experiments.cartpole import first_reach, step_ratio
+from dvmpc_experiments.cartpole import add_variant, entry_hyperparams, first_reach, learner_specs, step_ratio
+from dvmpc_experiments.sample_efficiency import worst_drop
 
 LEARNERS = ("dvmpc_dense", "dmpc_sparse", "sac_dense")
 
@@ -66,3 +67,23 @@ def test_first_reach_and_the_step_ratio_by_hand() -> None:
     assert step_ratio(sac, dvmpc, "80")["ratio"] == 10.0  # 40k over 4k
     assert step_ratio(sac, {"steps_to_80": [0, 0]}, "80")["ratio"] is None  # there at step 0
     assert step_ratio(sac, {"steps_to_80": [2_000, None]}, "80")["ratio"] is None  # a seed never reached it
+
+
+def test_worst_drop_by_hand() -> None:
+    steps, scores = [0, 2000, 4000, 6000, 8000, 10000], [1.0, 0.6, 1.0, 0.7, 0.9, 0.2]
+    # From 5000 on: 0.7 (best before 1.0: drop 0.3), 0.9 (0.1), 0.2 (0.8): the worst drop 0.8, the lowest 0.2.
+    assert worst_drop(steps, scores, 5000) == pytest.approx({"lowest": 0.2, "worst_drop": 0.8})
+    assert worst_drop([0, 6000], [0.0, 0.5], 5000) == {"lowest": 0.5, "worst_drop": 0.0}  # rising: no drop
+
+
+def test_a_variant_replaces_hyperparameters_and_merges_policy_kwargs() -> None:
+    specs = learner_specs(quick=False)
+    name = add_variant(specs, 'dmpc_sparse_n10:dmpc_sparse:{"policy_kwargs": {"horizon": 10}, "gate_every": 2000, "budget": 100}')
+    spec = specs[name]
+    assert spec["budget"] == 100 and spec["overrides"] == {"policy_kwargs": {"horizon": 10}, "gate_every": 2000}
+    hyper = entry_hyperparams("dvmpc", spec["env_id"], spec["overrides"], {})
+    assert hyper["gate_every"] == 2000
+    # The entry's own policy_kwargs stay, the horizon is replaced.
+    assert hyper["policy_kwargs"]["horizon"] == 10 and hyper["policy_kwargs"]["mode"] == "dmpc"
+    with pytest.raises(SystemExit, match="NAME:BASE:JSON"):
+        add_variant(specs, "x:no_such_learner:{}")

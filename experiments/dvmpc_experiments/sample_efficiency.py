@@ -37,6 +37,18 @@ def first_reach(steps: list[int], train_s: list[float], returns: list[float], le
     return None if i is None else {"steps": steps[i], "train_s": train_s[i]}
 
 
+def worst_drop(steps: list[int], scores: list[float], after: int) -> dict[str, float]:
+    """How far a learning curve falls back: from the points at ``after`` env steps on, the lowest score and the largest
+    drop below the best score of any earlier point (0 for a curve that never falls)."""
+    steps_a, scores_a = np.asarray(steps), np.asarray(scores, dtype=float)
+    best_before = np.r_[-np.inf, np.maximum.accumulate(scores_a)[:-1]]
+    late = steps_a >= after
+    if not late.any():
+        return {"lowest": float("nan"), "worst_drop": float("nan")}
+    drop = float(np.max(best_before[late] - scores_a[late]))
+    return {"lowest": float(scores_a[late].min()), "worst_drop": max(drop, 0.0)}
+
+
 def summarise(out: Path, cfg: Config) -> dict[str, Any]:
     """The yardsticks, every learner's curve, and per threshold the seeds' first points that reach it."""
     tasks = [(cfg, name, "dense") for name in ("Naive", "Expert")]

@@ -1,0 +1,149 @@
+"""Cart-pole horizon benchmark: what the MPC's horizon N leaves to the value, with and without gated actor updates.
+
+Two tables, written to ``benchmarks/results/cartpole_horizons.json`` (and ``.md``):
+
+* **Untrained** (no training): success on the 10 hanging evaluation starts of the cart-pole experiment for Naive,
+  Expert, and the untrained TDMPC and DMPC (the zoo entries' value before any data) at N = 5, 10, 20, 40 (0.25 to
+  2 s). Success is the same measure for both rewards (``cartpole_envs.success.held_upright``).
+* **Learning** (from the cart-pole experiment's stored runs, 5 seeds each): dense TDMPC (10k steps) and sparse DMPC
+  (40k) at each N, each plain and gated (``gate_every=2000, gate_episodes=3``): the final success pooled and per
+  seed, each seed's lowest success after 5k steps and its worst drop below its best earlier point after 5k, and the
+  gate's env steps (its evaluations, counted apart from the training steps).
+
+Examples::
+
+    python benchmarks/cartpole_horizons.py --train                # train the missing runs (stored ones reused), then tabulate
+    python benchmarks/cartpole_horizons.py --horizons 10 40       # only some horizons (untrained and learning)
+    python benchmarks/cartpole_horizons.py --runs DIR             # runs of a `python -m dvmpc_experiments.cartpole --out` DIR
+
+The runs are those of ``python -m dvmpc_experiments.cartpole --learners ... --variant NAME:BASE:JSON`` (this script
+prints the command); at N = 40 the plain learners are the experiment's own ``dvmpc_dense`` and ``dmpc_sparse``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from dvmpc_experiments import cartpole
+from dvmpc_experiments.report import jsonable, table
+from dvmpc_experiments.sample_efficiency import worst_drop
+
+RESULTS = Path(__file__).resolve().parent / "results"
+RUNS = RESULTS / "experiments"
+HORIZONS: tuple[int, ...] = (5, 10, 20, 40)
+GATE: dict[str, int] = {"gate_every": 2000, "gate_episodes": 3}
+BASES: dict[str, str] = {"dense": "dvmpc_dense", "sparse": "dmpc_sparse"}
+AFTER = 5000
+"""The curve points from this many env steps on are checked for drops (the issue's M5)."""
+
+
+def learner(reward: str, horizon: int, gated: bool) -> tuple[str, str | None]:
+    """``(name, --variant text or None)`` of the run of one reward, horizon and gating."""
+    base = BASES[reward]
+    if horizon == 40 and not gated:
+        return base, None
+    name = base + ("" if horizon == 40 else f"_n{horizon}") + ("_gate" if gated else "")
+    overrides: dict[str, Any] = {} if horizon == 40 else {"policy_kwargs": {"horizon": horizon}}
+    overrides |= GATE if gated else {}
+    return name, f"{name}:{base}:{json.dumps(overrides)}"
+
+
+def untrained_row(horizon: int) -> dict[str, Any]:
+    """Success and dense return of Naive, Expert, untrained TDMPC and DMPC at one horizon."""
+    th.set_num_threads(1)
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as logs:
+        hyper = cartpole.entry_hyperparams("dvmpc", cartpole.DENSE_ID, {"policy_kwargs": {"horizon": horizon}}, {})
+        model = cartpole.build_model("dvmpc", cartpole.DENSE_ID, logs, seed=0, hyperparams=hyper)
+    for mode in ("naive", "expert", "tdmpc", "dmpc"):
+        res = cartpole.evaluate(model.policy.clone(mode), cartpole.DENSE_ID, {}, cartpole.EVAL_SEEDS)
+        out[mode] = {"success": res["success"], "dense_return": res["dense_return"]}
+    return out
+
+
+def curve_stats(run: dict[str, Any]) -> dict[str, float]:
+    """A run's final success, its lowest success after ``AFTER`` steps and its worst drop below its best earlier point."""
+    steps, success = [p["steps"] for p in run["curve"]], [p["success"] for p in run["curve"]]
+    late = worst_drop(steps, success, AFTER)
+    return {"final": float(success[-1]), "min_after": late["lowest"], "worst_drop": late["worst_drop"]}
+
+
+def learning_row(runs_dir: Path, name: str) -> dict[str, Any] | None:
+    """The stored runs of one learner, summarised (``None`` if none is stored)."""
+    files = sorted(runs_dir.glob(f"{name}_seed*.json"))
+    runs = [json.loads(f.read_text()) for f in files if not f.name.endswith(".partial.json")]
+    if not runs:
+        return None
+    stats = [curve_stats(r) for r in runs]
+    pooled = [e["success"] for r in runs for e in r["curve"][-1]["episodes"]]
+    return {
+        "seeds": [r["seed"] for r in runs],
+        "steps": runs[0]["curve"][-1]["steps"],
+        "final_pooled": float(np.mean(pooled)),
+        **{key: [s[key] for s in stats] for key in ("final", "min_after", "worst_drop")},
+        "gate_env_steps": [r["gate"]["env_steps"] for r in runs if "gate" in r],
+        "gate_acceptances": [sum(d["accepted"] for d in r["gate"]["decisions"]) for r in runs if "gate" in r],
+    }
+
+
+def markdown(result: dict[str, Any]) -> str:
+    untrained = result["untrained"]
+    rows = [[n, *(f"{untrained[str(n)][m]['success']:.0%}" for m in ("naive", "expert", "tdmpc", "dmpc"))]
+            for n in result["horizons"]]  # fmt: skip
+    parts = ["Untrained (10 hanging starts, success):", "",
+             table(["N", "naive", "expert", "tdmpc (untrained)", "dmpc (untrained)"], rows), ""]  # fmt: skip
+    lrows = []
+    for key, row in result["learning"].items():
+        if row is None:
+            continue
+        fmt = lambda xs: " ".join(f"{x:.1f}" for x in xs)  # noqa: E731
+        gate = f"{np.mean(row['gate_env_steps']):,.0f}" if row["gate_env_steps"] else "-"
+        lrows.append([key, f"{row['steps']:,}", f"{row['final_pooled']:.0%}", fmt(row["final"]), fmt(row["min_after"]),
+                      fmt(row["worst_drop"]), gate])  # fmt: skip
+    parts += ["Learning (5 seeds; per seed: final, lowest after 5k, worst drop after 5k):", "",
+              table(["learner", "env steps", "final (pooled)", "final per seed", "lowest after 5k", "worst drop",
+                     "gate env steps (mean)"], lrows)]  # fmt: skip
+    return "\n".join(parts)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--horizons", type=int, nargs="+", default=list(HORIZONS))
+    parser.add_argument("--runs", type=Path, default=RUNS, help="the cart-pole experiment's --out folder")
+    parser.add_argument("--train", action="store_true", help="train the learning runs that are not stored yet")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    parser.add_argument("--out", type=Path, default=RESULTS / "cartpole_horizons.json")
+    args = parser.parse_args(argv)
+    names = {f"{r}, N = {n}{', gated' if g else ''}": learner(r, n, g) for r in BASES for n in args.horizons for g in (0, 1)}
+    variants = [v for _, v in names.values() if v is not None]
+    command = "python -m dvmpc_experiments.cartpole --learners dvmpc_dense dmpc_sparse " + " ".join(
+        f"--variant '{v}'" for v in variants)  # fmt: skip
+    print(f"learning runs: {command} --out {args.runs}")
+    if args.train:
+        cartpole.experiment(args.runs, workers=args.workers, learners=list(BASES.values()), variants=variants)
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        untrained = dict(zip(map(str, args.horizons), pool.map(untrained_row, args.horizons), strict=True))
+    runs_dir = args.runs / cartpole.NAME / "runs"
+    result = {"horizons": args.horizons, "untrained": untrained,
+              "learning": {key: learning_row(runs_dir, name) for key, (name, _) in names.items()},
+              "learning_command": f"{command} --out {args.runs}",
+              "command": "python benchmarks/cartpole_horizons.py " + " ".join(argv if argv is not None else sys.argv[1:])}  # fmt: skip
+    text = markdown(result)
+    print(text)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(jsonable(result), indent=1))
+    args.out.with_suffix(".md").write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -134,10 +134,11 @@ def main(argv: list[str] | None = None) -> None:
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         untrained = dict(zip(map(str, args.horizons), pool.map(untrained_row, args.horizons), strict=True))
     runs_dir = args.runs / cartpole.NAME / "runs"
+    invocation = "python benchmarks/cartpole_horizons.py " + " ".join(argv if argv is not None else sys.argv[1:])
     result = {"horizons": args.horizons, "untrained": untrained,
               "learning": {key: learning_row(runs_dir, name) for key, (name, _) in names.items()},
               "learning_command": f"{command} --out {args.runs}",
-              "command": "python benchmarks/cartpole_horizons.py " + " ".join(argv if argv is not None else sys.argv[1:])}  # fmt: skip
+              "command": invocation}  # fmt: skip
     text = markdown(result)
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -78,7 +78,8 @@ def test_worst_drop_by_hand() -> None:
 
 def test_a_variant_replaces_hyperparameters_and_merges_policy_kwargs() -> None:
     specs = learner_specs(quick=False)
-    name = add_variant(specs, 'dmpc_sparse_n10:dmpc_sparse:{"policy_kwargs": {"horizon": 10}, "gate_every": 2000, "budget": 100}')
+    text = 'dmpc_sparse_n10:dmpc_sparse:{"policy_kwargs": {"horizon": 10}, "gate_every": 2000, "budget": 100}'
+    name = add_variant(specs, text)
     spec = specs[name]
     assert spec["budget"] == 100 and spec["overrides"] == {"policy_kwargs": {"horizon": 10}, "gate_every": 2000}
     hyper = entry_hyperparams("dvmpc", spec["env_id"], spec["overrides"], {})

@@ -17,7 +17,8 @@ Examples::
     python benchmarks/cartpole_horizons.py --runs DIR             # runs of a `python -m dvmpc_experiments.cartpole --out` DIR
 
 The runs are those of ``python -m dvmpc_experiments.cartpole --learners ... --variant NAME:BASE:JSON`` (this script
-prints the command); at N = 40 the plain learners are the experiment's own ``dvmpc_dense`` and ``dmpc_sparse``.
+prints the command); at its zoo entry's horizon a plain learner is the experiment's own (``dvmpc_dense`` at N = 40,
+``dmpc_sparse`` at N = 10), every other run is ``<learner>_n<N>[_gate]``.
 """
 
 from __future__ import annotations
@@ -43,18 +44,33 @@ RUNS = RESULTS / "experiments"
 HORIZONS: tuple[int, ...] = (5, 10, 20, 40)
 GATE: dict[str, int] = {"gate_every": 2000, "gate_episodes": 3}
 BASES: dict[str, str] = {"dense": "dvmpc_dense", "sparse": "dmpc_sparse"}
+ENV_IDS: dict[str, str] = {"dense": cartpole.DENSE_ID, "sparse": cartpole.SPARSE_ID}
+EXTRA: dict[str, str] = {
+    "sparse, N = 40, gated with 10 starts every 4,000 steps": "dmpc_sparse_n40_gate10",
+    "dense, N = 5, DMPC": "dvmpc_dense_n5_dmpc",
+    "dense, N = 40, without the goal hint": "dvmpc_dense_nohint",
+}
+"""Further stored runs tabulated when present: the gate with more starts, the other actor, the goal-less model
+(``python -m dvmpc_experiments.cartpole --variant 'dmpc_sparse_n40_gate10:dmpc_sparse:{"policy_kwargs": {"horizon":
+40}, "gate_every": 4000, "gate_episodes": 10}'``, ``'dvmpc_dense_n5_dmpc:dvmpc_dense:{"policy_kwargs": {"horizon": 5,
+"mode": "dmpc"}}'``, ``'dvmpc_dense_nohint:dvmpc_dense:{"goal_hint": false}'``)."""
 AFTER = 5000
 """The curve points from this many env steps on are checked for drops (the issue's M5)."""
 
 
+def entry_horizon(reward: str) -> int:
+    """The horizon of the zoo entry a learner is built from."""
+    return int(cartpole.entry_hyperparams("dvmpc", ENV_IDS[reward], {"policy_kwargs": {}}, {})["policy_kwargs"]["horizon"])
+
+
 def learner(reward: str, horizon: int, gated: bool) -> tuple[str, str | None]:
-    """``(name, --variant text or None)`` of the run of one reward, horizon and gating."""
+    """``(name, --variant text or None)`` of the run of one reward, horizon and gating: the experiment's own learner
+    at its entry's horizon, else ``<learner>_n<N>[_gate]`` with the horizon (and the gate) in its overrides."""
     base = BASES[reward]
-    if horizon == 40 and not gated:
+    if horizon == entry_horizon(reward) and not gated:
         return base, None
-    name = base + ("" if horizon == 40 else f"_n{horizon}") + ("_gate" if gated else "")
-    overrides: dict[str, Any] = {} if horizon == 40 else {"policy_kwargs": {"horizon": horizon}}
-    overrides |= GATE if gated else {}
+    name = f"{base}_n{horizon}" + ("_gate" if gated else "")
+    overrides: dict[str, Any] = {"policy_kwargs": {"horizon": horizon}, **(GATE if gated else {})}
     return name, f"{name}:{base}:{json.dumps(overrides)}"
 
 
@@ -128,7 +144,9 @@ def main(argv: list[str] | None = None) -> None:
     variants = [v for _, v in names.values() if v is not None]
     command = "python -m dvmpc_experiments.cartpole --learners dvmpc_dense dmpc_sparse " + " ".join(
         f"--variant '{v}'" for v in variants)  # fmt: skip
-    print(f"learning runs: {command} --out {args.runs}")
+    runs_arg = os.path.relpath(args.runs)  # as typed from the checkout, no machine's own path in the results
+    command += f" --out {runs_arg}"
+    print(f"learning runs: {command}")
     if args.train:
         cartpole.experiment(args.runs, workers=args.workers, learners=list(BASES.values()), variants=variants)
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
@@ -136,8 +154,9 @@ def main(argv: list[str] | None = None) -> None:
     runs_dir = args.runs / cartpole.NAME / "runs"
     invocation = "python benchmarks/cartpole_horizons.py " + " ".join(argv if argv is not None else sys.argv[1:])
     result = {"horizons": args.horizons, "untrained": untrained,
-              "learning": {key: learning_row(runs_dir, name) for key, (name, _) in names.items()},
-              "learning_command": f"{command} --out {args.runs}",
+              "learning": {key: learning_row(runs_dir, name) for key, name in
+                           {**{k: n for k, (n, _) in names.items()}, **EXTRA}.items()},
+              "learning_command": command,
               "command": invocation}  # fmt: skip
     text = markdown(result)
     print(text)

@@ -118,7 +118,9 @@ CartPole/SwingUp-v0:
     mirror_action: "cartpole_envs.symmetry:mirror_action"  # the force command negated
 
 # Sparse swing-up reward (0 while cos theta > 0.95 and |x| < 0.25 m, else -1), DMPC roll-outs: the dense settings
-# with the reward, the actor mode and the budget changed.
+# with the reward, the actor mode, the horizon and the budget changed. The horizon is the horizon benchmark's choice:
+# at 0.5 s no untrained controller swings up and the learned value does in every seed, where a 2 s plan on the
+# learned value drops the pole it caught (the README's cart-pole section).
 CartPole/SwingUpSparse-v0:
   n_timesteps: 40000           # env steps: 200 episodes of 10 s
   policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target
@@ -136,7 +138,7 @@ CartPole/SwingUpSparse-v0:
   policy_kwargs: |
     dict(
         mode="dmpc",           # actor: the value as stage (exact value gain) and terminal cost (DMPC); no reward needed
-        horizon=40,            # MPC horizon N in steps of dt = 0.05 s (2 s)
+        horizon=10,            # N in steps of 0.05 s (0.5 s): the value carries the swing-up (benchmarks/cartpole_horizons.py)
         qp_solver="hpipm",     # CasADi conic plugin for the SQP's QPs
         sqp_iterations=1,      # SQP iterations per control step (the real-time iteration)
         mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian

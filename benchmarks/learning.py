@@ -157,6 +157,8 @@ def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
         "env_steps": model.num_timesteps,
         "updates": model.n_updates,
         "train_failures": int(model.policy.solver.n_failures),
+        "gate": None if model.gate is None else {  # the gated actor's decisions and its evaluations' env steps
+            "env_steps": model.gate.env_steps, "decisions": [vars(d) for d in model.gate.history]},
         "curve": curve.points,
         "evals": evals,
         "untrained": untrained,

@@ -75,10 +75,23 @@ def values_of(mode: str) -> tuple[str, ...]:
 DESIGNS: dict[str, dict[str, Any]] = {
     "mlp": {"spec": {}, "settings": {"value_stage": "lie"}},
     "icnn": {"spec": {"architecture": "icnn", "activation": "softplus", "envelope": 0.7, "goal_peak": True}, "settings": {}},
+    "icnn, absolute rates": {"spec": {"architecture": "icnn", "activation": "softplus", "envelope": 0.7, "goal_peak": True},
+                             "settings": {}, "model": {"value_rates": "absolute"}},
 }
 """The value designs timed: ``mlp``, the paper's (a 2x64 tanh MLP, rank-one Gauss-Newton curvature, Lie-derivative
 DMPC stages; the design before the concave value), and ``icnn``, the package default (an input-convex 2x64 softplus
-network with the envelope and its maximum at the goal, its exact curvature, exact-difference DMPC stages)."""
+network with the envelope and its maximum at the goal, its exact curvature, exact-difference DMPC stages), and the
+same with the UGV's value input in absolute rates (the design before the reference's rates: ``"model"`` holds the
+prediction model's arguments that differ)."""
+
+
+def design_model(model: UGVPredictionModel, design: str) -> UGVPredictionModel:
+    """The env's prediction model with the design's own arguments (``DESIGNS[design]["model"]``)."""
+    changes = DESIGNS[design].get("model", {})
+    if not changes:
+        return model
+    kwargs = {"params": model.params, "preview_steps": model.preview_steps, "reward": model.reward_type, **changes}
+    return UGVPredictionModel(**kwargs)
 
 
 def value_spec(model: UGVPredictionModel, design: str = "mlp") -> ValueSpec:
@@ -225,7 +238,7 @@ def rti_solver(
     design: str = "mlp",
 ) -> tuple[Any, dict[str, Any]]:
     """A built RTI solver as ``solve(obs, episode_start)`` and its row's labels."""
-    model = _env(n).unwrapped.prediction_model()
+    model = design_model(_env(n).unwrapped.prediction_model(), design)
     spec, theta = value_weights(model, value, design=design)
     settings = MpcSettings(
         mode=mode,
@@ -361,6 +374,9 @@ def row_specs(quick: bool) -> list[dict[str, Any]]:
         for value in ("random", "fitted"):
             for n in (5, 10, 20, 40):
                 specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, "value": value, "design": "icnn"})
+            for n in (5, 20):  # the design before the reference's rates, in the same run
+                specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, "value": value,
+                              "design": "icnn, absolute rates"})  # fmt: skip
             specs.append({"mode": mode, "qp_solver": "hpipm", "n": 5, "iterations": 1, "value": value})
     specs += [{"mode": mode, "qp_solver": "hpipm", "n": 5, "iterations": 1} for mode in ("naive", "expert")]
     return specs
@@ -473,9 +489,11 @@ def icnn_summary(rows: list[dict[str, Any]], mode: str) -> dict[str, Any]:
         for n in (5, 20):
             icnn = find(rows, mode, "hpipm", n, value=value, design="icnn")
             mlp = find(rows, mode, "hpipm", n, value=value)
+            before = find(rows, mode, "hpipm", n, value=value, design="icnn, absolute rates")
             out[f"{value}_N{n}"] = {
                 "median_ms": icnn["median_ms"],
                 "over_mlp": icnn["median_ms"] / mlp["median_ms"],
+                "over_absolute_rates": icnn["median_ms"] / before["median_ms"],
                 "tracking_rms": icnn["tracking_rms"],
             }
     return out

@@ -175,6 +175,11 @@ class DVMPC(OffPolicyAlgorithm):
         self.gate: ActorGate | None = None
         """The gate's state (its measured returns, decisions and env steps) once it has run."""
         self.torch_threads = torch_threads
+        if self.gate_every > 0 and gate_env is None and self.env is not None and self.env.get_attr("spec")[0] is None:
+            raise ValueError(
+                f"DVMPC gate_every={gate_every} needs a gate_env, or a training env made by gymnasium.make (its spec is "
+                "how the gate makes its own copy); this env has no spec."
+            )
         if _init_setup_model:
             self._setup_model()
 

@@ -100,6 +100,14 @@ def test_old_state_dicts_act_with_their_critic() -> None:
     np.testing.assert_array_equal(fresh.policy.actor_parameters.numpy(), model.policy.value_net.mpc_parameters())
 
 
+def test_a_gate_without_an_env_to_copy_is_refused_at_construction() -> None:
+    env = make_env().unwrapped  # no spec: gymnasium cannot make another
+    env.spec = None
+    with pytest.raises(ValueError, match="gate_every=100 needs a gate_env"):
+        DVMPC("MpcPolicy", env, gate_every=100)
+    DVMPC("MpcPolicy", env, gate_every=100, gate_env=make_env())  # with its own env it is fine
+
+
 @pytest.mark.parametrize("bad", [{"gate_every": -1}, {"gate_episodes": 0}, {"gate_tolerance": -0.1}])
 def test_bad_gate_arguments_are_refused(bad) -> None:
     name = next(iter(bad))

@@ -49,11 +49,14 @@ EXTRA: dict[str, str] = {
     "sparse, N = 40, gated with 10 starts every 4,000 steps": "dmpc_sparse_n40_gate10",
     "dense, N = 5, DMPC": "dvmpc_dense_n5_dmpc",
     "dense, N = 40, without the goal hint": "dvmpc_dense_nohint",
+    "dense, N = 40, DMPC": "dvmpc_dense_dmpc",
+    "dense, N = 40, DMPC, without the goal hint": "dvmpc_dense_dmpc_nohint",
 }
 """Further stored runs tabulated when present: the gate with more starts, the other actor, the goal-less model
 (``python -m dvmpc_experiments.cartpole --variant 'dmpc_sparse_n40_gate10:dmpc_sparse:{"policy_kwargs": {"horizon":
 40}, "gate_every": 4000, "gate_episodes": 10}'``, ``'dvmpc_dense_n5_dmpc:dvmpc_dense:{"policy_kwargs": {"horizon": 5,
-"mode": "dmpc"}}'``, ``'dvmpc_dense_nohint:dvmpc_dense:{"goal_hint": false}'``)."""
+"mode": "dmpc"}}'``, ``'dvmpc_dense_nohint:dvmpc_dense:{"goal_hint": false}'``, and ``dvmpc_dense_dmpc`` /
+``dvmpc_dense_dmpc_nohint`` with ``{"policy_kwargs": {"mode": "dmpc"}}``, the second with ``"goal_hint": false``)."""
 AFTER = 5000
 """The curve points from this many env steps on are checked for drops (the issue's M5)."""
 

@@ -175,11 +175,8 @@ class DVMPC(OffPolicyAlgorithm):
         self.gate: ActorGate | None = None
         """The gate's state (its measured returns, decisions and env steps) once it has run."""
         self.torch_threads = torch_threads
-        if self.gate_every > 0 and gate_env is None and self.env is not None and self.env.get_attr("spec")[0] is None:
-            raise ValueError(
-                f"DVMPC gate_every={gate_every} needs a gate_env, or a training env made by gymnasium.make (its spec is "
-                "how the gate makes its own copy); this env has no spec."
-            )
+        if self.gate_every > 0 and gate_env is None:
+            self._training_env_spec()  # refuse now a gate that could not make its env
         if _init_setup_model:
             self._setup_model()
 
@@ -429,29 +426,35 @@ class DVMPC(OffPolicyAlgorithm):
             if values:
                 self.logger.record(f"train/{key}", float(np.mean(values)))
 
-    def _make_gate(self) -> ActorGate:
-        env = self.gate_env
-        if env is None:
-            spec = self.env.get_attr("spec")[0] if self.env is not None else None
-            if spec is None:
-                raise ValueError("gate_every > 0 needs gate_env, or a training env made by gymnasium.make (with a spec).")
-            # The training env's own arguments, time limit and wrappers, but not the ones gymnasium cannot re-create
-            # (no recorded arguments, such as SB3's Monitor, which the gate does not need).
-            wrappers = tuple(w for w in spec.additional_wrappers if w.kwargs is not None)
-            env = gym.make(dataclasses.replace(spec, additional_wrappers=wrappers))
-        # Starts the training never draws from the same generator: the seed's own block, far from evaluation seeds.
-        seed = 1_000_003 * (1 + (self.seed or 0)) % 2**31
-        return ActorGate(env, self.gate_episodes, seed, self.gate_tolerance)
+    def _training_env_spec(self) -> gym.envs.registration.EnvSpec:
+        """The training env's spec, from which the gate makes its own env; ``ValueError`` if the env has none."""
+        spec = self.env.get_attr("spec")[0] if self.env is not None else None
+        if spec is None:
+            raise ValueError(
+                f"DVMPC gate_every={self.gate_every} needs a gate_env, or a training env made by gymnasium.make (its spec "
+                "is how the gate makes its own copy); this env has no spec."
+            )
+        return spec
+
+    def _gate_env(self) -> gym.Env:
+        """``gate_env``, or a copy of the training env: its arguments, time limit and wrappers, but not the wrappers
+        gymnasium cannot re-create (no recorded arguments, such as SB3's Monitor, which the gate does not need)."""
+        if self.gate_env is not None:
+            return self.gate_env
+        spec = self._training_env_spec()
+        wrappers = tuple(w for w in spec.additional_wrappers if w.kwargs is not None)
+        return gym.make(dataclasses.replace(spec, additional_wrappers=wrappers))
 
     def _maybe_gate(self) -> None:
         """Run the gate when ``gate_every`` env steps have passed since the last one (see :mod:`sb3_dvmpc.gate`)."""
         if self.gate is None:
-            self.gate = self._make_gate()
+            # Starts the training never draws from the same generator: the seed's own block, far from evaluation seeds.
+            seed = 1_000_003 * (1 + (self.seed or 0)) % 2**31
+            self.gate = ActorGate(self._gate_env(), self.gate_episodes, seed, self.gate_tolerance)
         elif self.gate.env is None:  # a loaded model: the env is not saved
-            self.gate.env = self._make_gate().env
-        if self.gate.history and self.num_timesteps - self.gate.history[-1].steps < self.gate_every:
-            return
-        if not self.gate.history and self.num_timesteps < self.gate_every:
+            self.gate.env = self._gate_env()
+        last = self.gate.history[-1].steps if self.gate.history else 0
+        if self.num_timesteps - last < self.gate_every:
             return
         with th.random.fork_rng(devices=[]):  # the evaluator's construction must not move the training's generators
             np_state = np.random.get_state()

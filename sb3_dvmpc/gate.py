@@ -1,8 +1,8 @@
 """Gated actor updates: the MPC takes the critic's new weights only where a paired evaluation shows them no worse.
 
 An MPC with a learned value can lose what its start could do: the value is fitted to the data the actor produced,
-and an actor that plans on a value fitted to its own failures fails more (the cart-pole's sparse DMPC falls from
-100% to 8% success so; see the README). Safe policy improvement (HCPI, Thomas et al., ICML 2015; SPIBB, Laroche et
+and an actor that plans on a value fitted to its own failures fails more (the README's cart-pole section shows
+it). Safe policy improvement (HCPI, Thomas et al., ICML 2015; SPIBB, Laroche et
 al., ICML 2019) accepts a new policy only where the data show it is no worse than the one it replaces. Here the
 check is a paired closed-loop evaluation: the candidate (the critic's current weights) and the incumbent (the weights
 the MPC acts with) drive the same episodes from the same seeded starts of a copy of the training env, and the

@@ -119,8 +119,8 @@ CartPole/SwingUp-v0:
 
 # Sparse swing-up reward (0 while cos theta > 0.95 and |x| < 0.25 m, else -1), DMPC roll-outs: the dense settings
 # with the reward, the actor mode, the horizon and the budget changed. The horizon is the horizon benchmark's choice:
-# at 0.5 s no untrained controller swings up and the learned value does in every seed, where a 2 s plan on the
-# learned value drops the pole it caught (the README's cart-pole section).
+# at 0.5 s the learned value carries the swing-up beyond the plan, where a 2 s plan on the learned value can reach a
+# re-swing and drop the pole it caught (the README's cart-pole section has the figures).
 CartPole/SwingUpSparse-v0:
   n_timesteps: 40000           # env steps: 200 episodes of 10 s
   policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target

@@ -72,10 +72,15 @@ SAC_CAP = 200_000
 """SAC's budget is 10x DVMPC's dense budget, at most this."""
 
 
+def config_entry(algo: str, env_id: str) -> dict[str, Any]:
+    """The packaged config's entry of an env id (``module:`` prefix allowed)."""
+    entries = yaml.safe_load(Path(config_path(algo) or "").read_text())
+    return entries[env_id.split(":")[-1]]
+
+
 def config_budget(algo: str, env_id: str) -> int:
     """``n_timesteps`` of the packaged config entry."""
-    entries = yaml.safe_load(Path(config_path(algo) or "").read_text())
-    return int(entries[env_id.split(":")[-1]]["n_timesteps"])
+    return int(config_entry(algo, env_id)["n_timesteps"])
 
 
 def entry_hyperparams(algo: str, env_id: str, overrides: dict[str, Any], env_kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -87,8 +92,7 @@ def entry_hyperparams(algo: str, env_id: str, overrides: dict[str, Any], env_kwa
         model = gym.make(env_id, **env_kwargs).unwrapped.prediction_model()
         out["policy_kwargs"] = {**out.get("policy_kwargs", {}), "prediction_model": without_goal(model)}
     if "policy_kwargs" in out:
-        entries = yaml.safe_load(Path(config_path(algo) or "").read_text())
-        given = entries[env_id.split(":")[-1]].get("policy_kwargs", "dict()")
+        given = config_entry(algo, env_id).get("policy_kwargs", "dict()")
         base = eval(given, {"dict": dict}) if isinstance(given, str) else dict(given)  # noqa: S307 (our own config)
         out["policy_kwargs"] = {**base, **out["policy_kwargs"]}
     return out
@@ -200,8 +204,7 @@ def write_json(path: Path, data: Any) -> None:
 def signature(learner: str, spec: dict[str, Any], env_kwargs: dict[str, Any], eval_seeds: tuple[int, ...]) -> dict:
     """What a stored run must match to be reused: the learner, its budget, curve, env and evaluation starts, and the
     config entry it was built from (so that a changed config reruns it)."""
-    entries = yaml.safe_load(Path(config_path(spec["algo"]) or "").read_text())
-    entry = entries[spec["env_id"].split(":")[-1]]
+    entry = config_entry(spec["algo"], spec["env_id"])
     sig = {"learner": learner, "budget": spec["budget"], "every": spec["every"], "env_kwargs": env_kwargs,
            "eval_seeds": list(eval_seeds), "config_entry": entry}  # fmt: skip
     return {**sig, "overrides": spec["overrides"]} if spec.get("overrides") else sig

@@ -136,3 +136,40 @@ class SymmetricNStepReplayBuffer(NStepReplayBuffer):
             rewards=repeated(samples.rewards),
             discounts=repeated(samples.discounts),
         )
+
+
+class PlanStateBuffer:
+    """A ring of the value inputs at which the MPC read its value: the planner's own states.
+
+    DVMPC's ``plan_conservatism`` penalises ``V`` there against ``V`` on the replay data (as CQL does for a Q's
+    maximising actions, and COMBO for model roll-outs), so that an upward error is trained away exactly where the
+    optimiser goes. One row per control step is kept (a stage drawn uniformly from those the mode reads), so the
+    ring spans the same number of recent steps whatever the horizon; it is not saved with the model, and refills.
+
+    :param capacity: rows kept (the oldest are overwritten)
+    :param n_value: entries of a value input
+    """
+
+    def __init__(self, capacity: int, n_value: int) -> None:
+        if not isinstance(capacity, int) or capacity < 1:
+            raise ValueError(f"PlanStateBuffer capacity={capacity!r} is invalid: an int >= 1.")
+        self.rows = np.zeros((capacity, n_value), dtype=np.float32)  # (capacity, n_value)
+        self.pos = 0
+        self.full = False
+
+    def __len__(self) -> int:
+        return len(self.rows) if self.full else self.pos
+
+    def add(self, s: np.ndarray) -> None:
+        """Append value inputs ``s (K, n_value)``; non-finite rows are dropped."""
+        s = np.asarray(s, dtype=np.float32).reshape(-1, self.rows.shape[1])
+        for row in s[np.all(np.isfinite(s), axis=1)]:
+            self.rows[self.pos] = row
+            self.pos = (self.pos + 1) % len(self.rows)
+            self.full = self.full or self.pos == 0
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
+        """``batch_size`` rows ``(batch_size, n_value)`` drawn uniformly with replacement; the buffer must not be empty."""
+        if len(self) == 0:
+            raise ValueError("PlanStateBuffer.sample: the buffer is empty.")
+        return self.rows[rng.integers(0, len(self), size=batch_size)]

@@ -21,7 +21,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import polyak_update, safe_mean
 
-from sb3_dvmpc.buffers import SymmetricNStepReplayBuffer
+from sb3_dvmpc.buffers import PlanStateBuffer, SymmetricNStepReplayBuffer
 from sb3_dvmpc.gate import ActorGate
 from sb3_dvmpc.policies import MpcPolicy
 
@@ -80,6 +80,13 @@ class DVMPC(OffPolicyAlgorithm):
         value with its envelope already falls off the data by construction.
     :param value_prior_margin: How far the prior's box extends beyond the batch's inputs, as a fraction of their range
         in every input dimension, >= 0
+    :param plan_conservatism: Weight ``alpha >= 0`` of a conservative term at the planner's own states (not in the
+        paper; CQL's idea, with the SQP's plans in place of a policy's actions, as COMBO uses model roll-outs):
+        ``alpha * std(R_n) * (mean V(s_plan) - mean V(s))``, where ``s_plan`` are value inputs of recent plans at the
+        stages the actor's objective reads (:class:`~sb3_dvmpc.buffers.PlanStateBuffer`) and ``s`` the batch's. It
+        pushes V down where the optimiser goes and up on the data; where the plans stay on the data the two cancel.
+        The return spread makes ``alpha`` scale-free: at a plan state the data do not reach, V settles about
+        ``alpha / 2`` target spreads below what the TD fit alone would give. 0 (the default) switches it off.
     :param mirror: Augment the replay samples with the prediction model's symmetry maps (only used when
         ``replay_buffer_class`` is ``None``; no effect if the model has no ``mirror_obs``)
     :param gate_every: Gate the actor's updates (see :mod:`sb3_dvmpc.gate`): every this many env steps the critic's
@@ -137,6 +144,7 @@ class DVMPC(OffPolicyAlgorithm):
         weight_decay: float = 1e-5,
         value_prior_weight: float = 0.0,
         value_prior_margin: float = 0.5,
+        plan_conservatism: float = 0.0,
         mirror: bool = True,
         gate_every: int = 0,
         gate_episodes: int = 3,
@@ -169,6 +177,7 @@ class DVMPC(OffPolicyAlgorithm):
         self.weight_decay = float(weight_decay)
         self.value_prior_weight = float(value_prior_weight)
         self.value_prior_margin = float(value_prior_margin)
+        self.plan_conservatism = float(plan_conservatism)
         self.mirror = bool(mirror)
         self.gate_every, self.gate_episodes, self.gate_tolerance = int(gate_every), int(gate_episodes), float(gate_tolerance)
         self.gate_env = gate_env
@@ -193,6 +202,7 @@ class DVMPC(OffPolicyAlgorithm):
             "weight_decay": args["weight_decay"] >= 0.0,
             "value_prior_weight": args["value_prior_weight"] >= 0.0,
             "value_prior_margin": args["value_prior_margin"] >= 0.0,
+            "plan_conservatism": args["plan_conservatism"] >= 0.0,
             "batch_size": isinstance(batch_size, int) and batch_size >= 1,
             "learning_starts": isinstance(args["learning_starts"], int) and args["learning_starts"] >= 0,
             "torch_threads": threads is None or (isinstance(threads, int) and threads >= 1),
@@ -204,7 +214,8 @@ class DVMPC(OffPolicyAlgorithm):
             if not ok:
                 raise ValueError(
                     f"DVMPC {name}={args[name]!r} is invalid: gamma and tau in (0, 1], n_steps and batch_size "
-                    "ints >= 1, beta, weight_decay, value_prior_weight, value_prior_margin, gate_tolerance >= 0, "
+                    "ints >= 1, beta, weight_decay, value_prior_weight, value_prior_margin, plan_conservatism and "
+                    "gate_tolerance >= 0, "
                     "learning_starts and gate_every ints >= 0, gate_episodes an int >= 1, torch_threads None or an "
                     "int >= 1."
                 )
@@ -232,6 +243,8 @@ class DVMPC(OffPolicyAlgorithm):
         self._ep_sq_error: np.ndarray = np.zeros(self.n_envs)
         self._ep_steps: np.ndarray = np.zeros(self.n_envs, dtype=int)
         self._tracking_rmse_buffer: deque[float] = deque(maxlen=self._stats_window_size)
+        self.plan_states = PlanStateBuffer(self.buffer_size, int(self.policy.prediction_model.n_value))
+        self._plan_rng = np.random.default_rng(self.seed)
 
     def _create_aliases(self) -> None:
         # As SAC's actor/critic aliases: the critic and its target are the policy's modules, saved through the policy.
@@ -269,6 +282,9 @@ class DVMPC(OffPolicyAlgorithm):
         del learning_starts, n_envs
         assert self._last_obs is not None, "self._last_obs was not set"
         unscaled_action, _ = self.policy.predict(self._last_obs, episode_start=self._last_episode_starts)
+        if self.plan_conservatism > 0:
+            for s_plan in self.policy.planned_value_inputs(self._last_obs):  # (K, n_value) per solved row
+                self.plan_states.add(s_plan[self._plan_rng.integers(len(s_plan))])
         scaled_action = self.policy.scale_action(unscaled_action)
         if action_noise is not None:
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
@@ -357,7 +373,8 @@ class DVMPC(OffPolicyAlgorithm):
 
         :return: ``loss`` (to minimise), ``mse`` (``mean((R_n - V)^2)``), ``grad_penalty`` (``mean(||dV/ds||^2)``,
             unweighted), ``l2`` (``||theta||^2``), ``prior`` (``mean((V(s_off) - min R_n)^2)``, unweighted; 0 when
-            ``value_prior_weight`` is 0) and ``value_mean``
+            ``value_prior_weight`` is 0), ``plan_gap`` (``mean V(s_plan) - mean V(s)``; 0 when ``plan_conservatism``
+            is 0 or no plan is stored yet) and ``value_mean``
         """
         target = self.n_step_target(data)
         s = self.policy.value_input(data.observations)
@@ -380,12 +397,18 @@ class DVMPC(OffPolicyAlgorithm):
                 floor = target.min()
             prior = th.mean((self.policy.value_net(s_off) - floor) ** 2)
             loss = loss + self.value_prior_weight * prior
+        plan_gap = th.zeros((), device=v.device)
+        if self.plan_conservatism > 0 and len(self.plan_states) > 0:
+            s_plan = th.as_tensor(self.plan_states.sample(len(v), self._plan_rng), device=v.device)  # (B, n_value)
+            plan_gap = self.policy.value_net(s_plan).mean() - v.mean()
+            loss = loss + self.plan_conservatism * target.std(correction=0).detach() * plan_gap
         return {
             "loss": loss,
             "mse": mse,
             "grad_penalty": grad_penalty,
             "l2": l2,
             "prior": prior,
+            "plan_gap": plan_gap,
             "value_mean": v.detach().mean(),
         }
 
@@ -413,6 +436,8 @@ class DVMPC(OffPolicyAlgorithm):
             logs["loss"].append(parts["loss"].item())
             if self.value_prior_weight > 0:
                 logs.setdefault("value_prior", []).append(parts["prior"].item())
+            if self.plan_conservatism > 0:
+                logs.setdefault("plan_gap", []).append(parts["plan_gap"].item())
         self.policy.set_training_mode(False)
         if self.gate_every > 0:
             self._maybe_gate()
@@ -508,8 +533,10 @@ class DVMPC(OffPolicyAlgorithm):
 
     def _excluded_save_params(self) -> list[str]:
         # The aliases are saved in the policy's state dict; episode accumulators belong to the running envs, which are
-        # not saved either, nor is the gate's env (the gate itself pickles without its env and evaluator).
-        return [*super()._excluded_save_params(), "critic", "critic_target", "_ep_sq_error", "_ep_steps", "gate_env"]
+        # not saved either, nor is the gate's env (the gate itself pickles without its env and evaluator), nor the
+        # planner's recent states (like the replay buffer, they refill as the loaded model acts).
+        return [*super()._excluded_save_params(), "critic", "critic_target", "_ep_sq_error", "_ep_steps", "gate_env",
+                "plan_states"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         # The policy's state dict holds the critic and its target; the MPC is rebuilt from policy_kwargs.

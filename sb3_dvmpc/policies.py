@@ -16,6 +16,7 @@ import dataclasses
 import warnings
 from typing import Any
 
+import casadi as ca
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -307,6 +308,32 @@ class MpcPolicy(BasePolicy):
         obs_t = th.as_tensor(obs, dtype=th.float32, device=self.device)
         net = self.value_target if target else self.value_net
         return net(self.value_input(obs_t))
+
+    def value_read_stages(self) -> tuple[int, ...]:
+        """The plan's stages whose value the actor's objective reads: ``N`` in TDMPC (the terminal value), ``1..N`` in
+        DMPC (every stage's value gain; ``V(x_0)`` is a constant), none in the classical modes."""
+        n = self.settings.horizon
+        return {"tdmpc": (n,), "dmpc": tuple(range(1, n + 1))}.get(self.mode, ())
+
+    def planned_value_inputs(self, observations: np.ndarray) -> list[np.ndarray]:
+        """The value inputs ``(len(value_read_stages()), n_value)`` of the last :meth:`predict`'s plans at the stages
+        the objective reads, one array per solved row of ``observations (n_rows, obs_dim)`` (failed solves, whose plan is
+        a fallback, give none): the states where the optimiser looks, for DVMPC's ``plan_conservatism``."""
+        stages = list(self.value_read_stages())
+        if not stages:
+            return []
+        if getattr(self, "_value_input_fn", None) is None:
+            m = self.prediction_model
+            x, r = ca.SX.sym("x", m.nx), ca.SX.sym("r", m.nr)
+            self._value_input_fn = ca.Function("value_input", [x, r], [m.value_input(x, r)])
+        obs = np.asarray(observations, dtype=np.float64).reshape(len(self.last_results), -1)
+        out = []
+        for row, result in zip(obs, self.last_results, strict=True):
+            if result.success:
+                _, ref = self.prediction_model.split_observation(row, self.settings.horizon)  # (N+1, nr)
+                s = self._value_input_fn(result.x_plan[stages].T, np.asarray(ref)[stages].T)  # (n_value, K), broadcast
+                out.append(np.asarray(s).T)
+        return out
 
     # ------------------------------------------------------------------ acting
     def reset_mpc_stats(self) -> None:

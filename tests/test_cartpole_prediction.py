@@ -82,6 +82,43 @@ def test_split_observation_and_value_input() -> None:
         model.split_observation(obs[:5], 5)
 
 
+def test_the_energy_value_input() -> None:
+    model = CartPolePredictionModel(value_energy=True)
+    assert model.n_value == 6 and model.value_input_goal == (0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+    assert model != CartPolePredictionModel() and pickle.loads(pickle.dumps(model)) == model
+    c = 2 * 0.5 / (3 * 9.81)  # 2 l / (3 g) of the default pole
+    obs = np.array([[0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # upright rest: e = 0
+                    [0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # hanging still: e = -2
+                    [0.3, -1.0, 0.0, 0.5, math.sqrt(2 / c), 0.0, 0.0],  # a swing at the bottom that reaches the top
+                    [0.3, 0.6, 0.8, -0.5, -2.0, 1.0, 0.0]])  # fmt: skip
+    e = model.value_input_from_obs(obs)[:, 5]
+    np.testing.assert_allclose(e, [0.0, -2.0, 0.0, c * 4.0 + 0.6 - 1.0], atol=1e-12)
+    np.testing.assert_allclose(model.value_input_from_obs(torch.as_tensor(obs)).numpy(), model.value_input_from_obs(obs))
+    np.testing.assert_allclose(model.value_input_from_obs(mirror_obs(obs))[:, 5], e)  # the mirror keeps the energy
+    for row in obs:
+        x0, ref = model.split_observation(row, 5)
+        np.testing.assert_allclose(np.array(model.value_input(ca.DM(x0), ca.DM(ref[0]))).ravel(),
+                                   model.value_input_from_obs(row), atol=1e-12)  # fmt: skip
+    old = CartPolePredictionModel.__new__(CartPolePredictionModel)
+    old.__setstate__({"params": CartPoleParams(), "reward_type": "dense"})  # the state of a model pickled before the option
+    assert not old.value_energy and old.n_value == 5
+    with pytest.raises(ValueError, match="value_energy='yes'"):
+        CartPolePredictionModel(value_energy="yes")
+
+
+@pytest.mark.parametrize(("energy", "swing_first"), [(True, True), (False, False)])
+def test_only_the_energy_lets_the_untrained_value_rank_a_swing_above_hanging_still(energy: bool, swing_first: bool) -> None:
+    # The design's reason: a concave value of the five state entries prefers hanging still to the swing that reaches the
+    # top; with the energy error among its inputs the same untrained value prefers the swing.
+    env = _env()
+    model = CartPolePredictionModel(value_energy=energy)
+    policy = DVMPC("MpcPolicy", env, policy_kwargs={"prediction_model": model, "value_envelope": 1.0}, seed=0).policy
+    swing = np.array([0.0, -1.0, 0.0, 0.0, math.sqrt(2 / model.energy_coefficient), 0.0, 0.0])
+    hanging = np.array([0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    v_swing, v_hanging = policy.predict_value(np.stack([swing, hanging])).tolist()
+    assert (v_swing > v_hanging) == swing_first
+
+
 @pytest.mark.parametrize("reward", ["dense", "sparse"])
 def test_the_model_reward_is_the_env_reward(reward: str) -> None:
     model = CartPolePredictionModel(reward=reward)

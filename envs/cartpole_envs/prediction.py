@@ -16,7 +16,17 @@ swings through the bottom, where ``atan2`` jumps.
 
 Value input
 -----------
-``[x, cos theta, sin theta, x_dot, theta_dot]``: the observation's first five entries, continuous in the angle.
+``[x, cos theta, sin theta, x_dot, theta_dot, e]``: the observation's first five entries, continuous in the angle, and
+the pole's energy error ``e = E / (m g l) - 1``, where ``E = 1/2 I theta_dot^2 + m g l cos theta`` is the pole's energy
+about the hinge (``I = 4/3 m l^2``, ``l`` the half length), so ``e = 2 l theta_dot^2 / (3 g) + cos theta - 1``: 0 at the
+upright rest and on every swing that reaches it, -2 hanging still.
+
+Why the energy: the default value is concave in its input. A concave function of the first five entries alone ranks
+hanging still above a fast swing at the bottom (both have ``cos theta = -1``, and the swing is further from the goal's
+``theta_dot = 0``), the opposite of the true swing-up value, so a plan too short to see the top has no reason to
+pump. With ``e`` among the inputs a concave value can rank them right (``e = 0`` against -2): it is the energy-shaping
+idea of swing-up control (Astrom and Furuta, 2000) given to the value. ``value_energy=False`` is the five-entry input
+of the design before.
 """
 
 from __future__ import annotations
@@ -32,7 +42,12 @@ from cartpole_envs.model import NU, NX, CartPoleParams, casadi_discrete_dynamics
 from cartpole_envs.rewards import REWARD_FUNCTIONS, REWARD_TYPES, dense_residuals
 
 VALUE_INDEX: tuple[int, ...] = (0, 1, 2, 3, 4)
-"""Observation entries that form the value input."""
+"""Observation entries that form the value input (the energy error follows them, see the module docstring)."""
+STATE_SCALE: tuple[float, ...] = (1.0, 1.0, 1.0, 2.0, 5.0)
+"""Typical magnitudes of the first five value inputs."""
+ENERGY_SCALE: float = 0.5
+"""Typical magnitude of the energy error in the value input: half a ``m g l``, so that under the default envelope the
+hanging rest's energy deficit (-2) weighs more than the swing's speed at the bottom (7.7 rad/s, 1.5 speed scales)."""
 MAX_HORIZON: int = 200
 """The longest horizon a model accepts: one default episode (10 s); the observation limits none, having no preview."""
 
@@ -48,42 +63,74 @@ EXPERT_R: tuple[float, ...] = (0.2,)
 EXPERT_QN: tuple[float, ...] = (1.0, 10.0, 10.0, 0.1, 0.1)
 
 
+def _cat_tensor(a: Any, b: Any) -> Any:
+    """``torch.cat([a, b], dim=-1)`` without importing torch here (the robot package does not depend on it)."""
+    import torch
+
+    return torch.cat([a, b], dim=-1)
+
+
 class CartPolePredictionModel:
     """The nominal cart-pole and the swing-up task of the cart-pole envs.
 
     :param params: the robot's physical parameters (the env's)
     :param reward: ``"dense"`` (differentiable, a sum of squares) or ``"sparse"`` (0 in the upright target, else -1)
+    :param value_energy: append the pole's energy error to the value input (see the module docstring); ``False`` is
+        the five-entry input of the design before
     """
 
     nx: int = NX
     nu: int = NU
     nr: int = 0
-    n_value: int = 5
     max_horizon: int = MAX_HORIZON
-    value_input_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 2.0, 5.0)
-    """Typical magnitudes of the value input, a suggested ``ValueSpec.input_scale``."""
-    value_input_goal: tuple[float, ...] = (0.0, 1.0, 0.0, 0.0, 0.0)
-    """The value input of the goal: the pole upright and at rest over the rail's centre (its own mirror image)."""
 
-    def __init__(self, params: CartPoleParams | None = None, reward: str = "dense") -> None:
+    def __init__(self, params: CartPoleParams | None = None, reward: str = "dense", value_energy: bool = False) -> None:
         if reward not in REWARD_TYPES:
             raise ValueError(f"reward={reward!r} is not allowed; allowed: {REWARD_TYPES}.")
         if params is not None and not isinstance(params, CartPoleParams):
             raise ValueError(f"params={params!r} must be a CartPoleParams or None.")
+        if not isinstance(value_energy, bool):
+            raise ValueError(f"value_energy={value_energy!r} must be True or False.")
         self.params = params if params is not None else CartPoleParams()
         self.reward_type = reward
+        self.value_energy = value_energy
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # A model pickled before the energy input existed keeps the value input it was trained with.
+        self.__dict__.update({"value_energy": False, **state})
 
     def __repr__(self) -> str:
-        return f"CartPolePredictionModel(params={self.params!r}, reward={self.reward_type!r})"
+        energy = self.value_energy
+        return f"CartPolePredictionModel(params={self.params!r}, reward={self.reward_type!r}, value_energy={energy})"
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, CartPolePredictionModel) and (self.params, self.reward_type) == (
-            other.params,
-            other.reward_type,
-        )
+        return isinstance(other, CartPolePredictionModel) and self._key() == other._key()
 
     def __hash__(self) -> int:
-        return hash((self.params, self.reward_type))
+        return hash(self._key())
+
+    def _key(self) -> tuple[Any, ...]:
+        return self.params, self.reward_type, self.value_energy
+
+    @property
+    def n_value(self) -> int:
+        """Number of value inputs: 6 with the energy error, else 5."""
+        return 6 if self.value_energy else 5
+
+    @property
+    def value_input_scale(self) -> tuple[float, ...]:
+        """Typical magnitudes of the value input, a suggested ``ValueSpec.input_scale``."""
+        return (*STATE_SCALE, ENERGY_SCALE) if self.value_energy else STATE_SCALE
+
+    @property
+    def value_input_goal(self) -> tuple[float, ...]:
+        """The value input of the goal: the pole upright and at rest over the rail's centre (its own mirror image)."""
+        return (0.0, 1.0, 0.0, 0.0, 0.0, 0.0) if self.value_energy else (0.0, 1.0, 0.0, 0.0, 0.0)
+
+    @property
+    def energy_coefficient(self) -> float:
+        """``c`` in the energy error ``e = c theta_dot^2 + cos theta - 1``: ``2 l / (3 g)`` in s^2."""
+        return 2.0 * self.params.pole_half_length / (3.0 * self.params.gravity)
 
     @property
     def dt(self) -> float:
@@ -133,13 +180,21 @@ class CartPolePredictionModel:
         return x[0], ca.cos(x[2]), ca.sin(x[2]), x[1], x[3]
 
     def value_input(self, x: ca.SX, ref: ca.SX) -> ca.SX:
-        """``[x, cos theta, sin theta, x_dot, theta_dot]`` of a predicted state."""
+        """``[x, cos theta, sin theta, x_dot, theta_dot, e]`` of a predicted state (without ``e`` if
+        ``value_energy`` is off)."""
         del ref
-        return ca.vertcat(*self._task(x))
+        s = ca.vertcat(*self._task(x))
+        return ca.vertcat(s, self.energy_coefficient * x[3] ** 2 + ca.cos(x[2]) - 1) if self.value_energy else s
 
     def value_input_from_obs(self, obs: Any) -> Any:
-        """``obs[..., :5]`` for numpy arrays or torch tensors ``(..., 7)``."""
-        return obs[..., list(VALUE_INDEX)]
+        """``obs[..., :5]`` and the energy error, for numpy arrays or torch tensors ``(..., 7)``."""
+        s = obs[..., list(VALUE_INDEX)]
+        if not self.value_energy:
+            return s
+        e = (self.energy_coefficient * obs[..., 4] ** 2 + obs[..., 1] - 1)[..., None]  # (..., 1)
+        if isinstance(obs, np.ndarray):
+            return np.concatenate([s, e], axis=-1)
+        return _cat_tensor(s, e)
 
     def reward_residuals(self, x: ca.SX, u: ca.SX, ref: ca.SX) -> ca.SX | None:
         """``rho`` with ``reward = -|rho|^2`` for the dense reward (``cartpole_envs.rewards.dense_residuals``), else

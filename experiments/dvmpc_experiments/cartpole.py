@@ -86,11 +86,16 @@ def config_budget(algo: str, env_id: str) -> int:
 def entry_hyperparams(algo: str, env_id: str, overrides: dict[str, Any], env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """The hyperparameters that replace the config entry's for a variant: ``overrides`` as they are, except that a
     ``policy_kwargs`` dict is merged into the entry's own (RL Zoo replaces an entry's ``policy_kwargs`` whole), and
-    ``"goal_hint": false`` gives the policy the env's prediction model without ``value_input_goal``."""
+    ``"goal_hint": false`` gives the policy the env's prediction model without ``value_input_goal``, and ``"model":
+    {...}`` the env's model rebuilt with those keyword arguments (e.g. ``{"value_energy": true}``)."""
     out = dict(overrides)
-    if not out.pop("goal_hint", True):
+    goal_hint, model_kwargs = out.pop("goal_hint", True), out.pop("model", None)
+    if not goal_hint or model_kwargs:
         model = gym.make(env_id, **env_kwargs).unwrapped.prediction_model()
-        out["policy_kwargs"] = {**out.get("policy_kwargs", {}), "prediction_model": without_goal(model)}
+        if model_kwargs:
+            model = type(model)(model.params, model.reward_type, **model_kwargs)
+        model = model if goal_hint else without_goal(model)
+        out["policy_kwargs"] = {**out.get("policy_kwargs", {}), "prediction_model": model}
     if "policy_kwargs" in out:
         given = config_entry(algo, env_id).get("policy_kwargs", "dict()")
         base = eval(given, {"dict": dict}) if isinstance(given, str) else dict(given)  # noqa: S307 (our own config)

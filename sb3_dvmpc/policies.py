@@ -64,6 +64,42 @@ def _check_arguments(
         )
 
 
+NET_ARCH_FORMS = (
+    "an int (one hidden layer), a list or tuple of ints >= 1 (the hidden widths, [] for an affine value), or "
+    "SB3's dict form with the value net's key only, dict(vf=[...])"
+)
+"""What ``net_arch`` may be (the text of the error that refuses anything else)."""
+
+
+def _is_width(w: Any) -> bool:
+    return isinstance(w, (int, np.integer)) and not isinstance(w, (bool, np.bool_)) and w >= 1
+
+
+def parse_net_arch(net_arch: Any) -> tuple[int, ...]:
+    """The value net's hidden widths from ``net_arch``, or ``ValueError`` naming the bad value and the allowed forms.
+
+    MpcPolicy has one network, the value ``V(s)``: the actor is the MPC, so there is no policy net (SB3's ``pi``), and
+    the critic is a state value, SB3's ``vf`` (not a Q-function, ``qf``). SB3's ``dict(vf=[...])`` therefore means the
+    same as ``[...]``; a dict with ``pi`` or ``qf`` is refused rather than read half. Strings are refused: ``"64"``
+    would otherwise be read character by character (the zoo configs give lists, inside their evaluated
+    ``policy_kwargs`` strings).
+    """
+    value = net_arch
+    if isinstance(net_arch, dict):
+        if set(net_arch) != {"vf"}:
+            raise ValueError(
+                f"MpcPolicy net_arch={net_arch!r}: MpcPolicy has only a value net V(s) (the actor is the MPC, and the "
+                "critic is a state value, not a Q-function), so the only dict key is 'vf', e.g. dict(vf=[64, 64]); "
+                f"allowed: {NET_ARCH_FORMS}."
+            )
+        value = net_arch["vf"]
+    if _is_width(value):
+        return (int(value),)
+    if isinstance(value, (list, tuple)) and all(_is_width(w) for w in value):
+        return tuple(int(w) for w in value)
+    raise ValueError(f"MpcPolicy net_arch={net_arch!r} is invalid; allowed: {NET_ARCH_FORMS}.")
+
+
 def _floats_or_model(given: Any, model: PredictionModel, attribute: str) -> tuple[float, ...] | None:
     """``given`` as floats, else the prediction model's optional ``attribute`` (a value-net hint), else ``None``."""
     values = given if given is not None else getattr(model, attribute, None)
@@ -102,7 +138,8 @@ class MpcPolicy(BasePolicy):
         :class:`~sb3_dvmpc.DVMPC` fills it from the env's ``prediction_model()`` method when it is not given.
     :param mode: Actor objective, one of ``"naive"``, ``"expert"``, ``"tdmpc"`` (reward stages, value terminal) or
         ``"dmpc"`` (value stages and terminal). Switchable after construction through :attr:`mode`.
-    :param net_arch: Hidden layer widths of the value network
+    :param net_arch: Hidden layer widths of the value network: an int, a list or tuple of ints, or SB3's
+        ``dict(vf=[...])`` (the policy's only net is the value; see :func:`parse_net_arch`)
     :param activation: Hidden activation of the value network, ``"tanh"`` or ``"softplus"`` (smooth: the SQP
         differentiates the value); ``None`` picks ``"softplus"`` for ``"icnn"`` (the only one it allows) and
         ``"tanh"`` for ``"mlp"``
@@ -145,7 +182,7 @@ class MpcPolicy(BasePolicy):
         lr_schedule: Schedule,
         prediction_model: PredictionModel | None = None,
         mode: str = "tdmpc",
-        net_arch: tuple[int, ...] | list[int] = (64, 64),
+        net_arch: int | tuple[int, ...] | list[int] | dict[str, list[int]] = (64, 64),
         activation: str | None = None,
         value_output: str = "nonpositive",
         value_output_scale: float = 1.0,
@@ -171,7 +208,7 @@ class MpcPolicy(BasePolicy):
         self.mpc_kwargs = {"horizon": min(DEFAULT_HORIZON, int(prediction_model.max_horizon)), **mpc_kwargs}
         # MpcSettings validates the mode and the settings, MpcSolver the horizon against the model.
         self.settings = MpcSettings(**{**self.mpc_kwargs, "mode": mode})
-        self.net_arch = tuple(int(w) for w in net_arch)
+        self.net_arch = parse_net_arch(net_arch)
         self.activation = activation if activation is not None else ("softplus" if value_architecture == "icnn" else "tanh")
         self.value_architecture = value_architecture
         self.value_envelope = float(value_envelope)
@@ -303,10 +340,15 @@ class MpcPolicy(BasePolicy):
         return self.prediction_model.value_input_from_obs(obs)
 
     def predict_value(self, obs: np.ndarray | th.Tensor, target: bool = False) -> th.Tensor:
-        """``V(s)`` (or the target's ``V'(s)``) of observations ``(..., obs_dim)``, as a tensor ``(...,)``."""
+        """``V(s)`` (or the target's ``V'(s)``) of observations ``(..., obs_dim)``, as a tensor ``(...,)``.
+
+        For reading the value (evaluation, plots, bootstraps): no autograd graph is kept, so the result does not
+        require gradients and holds no memory of the net's activations. The critic's loss calls ``value_net`` itself.
+        """
         obs_t = th.as_tensor(obs, dtype=th.float32, device=self.device)
         net = self.value_target if target else self.value_net
-        return net(self.value_input(obs_t))
+        with th.no_grad():
+            return net(self.value_input(obs_t))
 
     # ------------------------------------------------------------------ acting
     def reset_mpc_stats(self) -> None:

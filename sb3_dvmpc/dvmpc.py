@@ -23,6 +23,7 @@ from stable_baselines3.common.utils import polyak_update, safe_mean
 
 from sb3_dvmpc.buffers import SymmetricNStepReplayBuffer
 from sb3_dvmpc.gate import ActorGate
+from sb3_dvmpc.mpc.interface import check_prediction_model
 from sb3_dvmpc.policies import MpcPolicy
 
 SelfDVMPC = TypeVar("SelfDVMPC", bound="DVMPC")
@@ -255,6 +256,7 @@ class DVMPC(OffPolicyAlgorithm):
         # The MPC discounts with the algorithm's gamma unless told otherwise.
         self.policy_kwargs.setdefault("gamma", self.gamma)
         model = self.policy_kwargs["prediction_model"]
+        check_prediction_model(model)  # before its members are read here: a missing one is named, not an AttributeError
         # TDMPC needs the reward in its cost; a sparse (non-differentiable) reward leaves DMPC, the paper's choice.
         self.policy_kwargs.setdefault("mode", "tdmpc" if model.reward_is_differentiable else "dmpc")
 

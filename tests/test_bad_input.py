@@ -5,8 +5,10 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from test_sqp import DoubleIntegrator
 
 from sb3_dvmpc import DVMPC
+from sb3_dvmpc.mpc import check_prediction_model
 from sb3_dvmpc.policies import parse_net_arch
 
 UGV = "ugv_envs:UGV/PathTracking-v0"
@@ -54,3 +56,71 @@ def test_net_arch_is_checked_at_construction() -> None:
         make_model(policy_kwargs={"net_arch": "64"})
     model = make_model(policy_kwargs={"net_arch": {"vf": [16]}})
     assert model.policy.net_arch == (16,) and model.policy.value_spec.net_arch == (16,)
+
+
+# --------------------------------------------------------------------------------------- the prediction model
+class NoRewardFlag(DoubleIntegrator):
+    """A model that lacks ``reward_is_differentiable``."""
+
+    def __getattribute__(self, name: str):
+        if name == "reward_is_differentiable":
+            raise AttributeError(name)
+        return super().__getattribute__(name)
+
+
+class WrongNx(DoubleIntegrator):
+    nx = 3  # the dynamics have 2 states
+
+
+class ValuePastNx(DoubleIntegrator):
+    def value_input(self, x, ref):
+        return x[2:4]  # reads past nx = 2
+
+
+class WrongNValue(DoubleIntegrator):
+    n_value = 3  # value_input gives 2
+
+
+class WrongBounds(DoubleIntegrator):
+    def bounds(self):
+        return -np.ones(2), np.ones(2), -np.ones(2), np.ones(2)  # nu = 1
+
+
+def double_integrator_env() -> gym.Env:
+    from gymnasium.envs.classic_control import PendulumEnv
+
+    env = PendulumEnv()
+    env.observation_space = gym.spaces.Box(-10.0, 10.0, shape=(2,), dtype=np.float32)
+    env.action_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+    return env
+
+
+def test_a_missing_member_is_named_by_dvmpc() -> None:
+    with pytest.raises(TypeError, match=r"NoRewardFlag is not a PredictionModel: it lacks \['reward_is_differentiable'\]"):
+        DVMPC("MpcPolicy", double_integrator_env(), policy_kwargs={"prediction_model": NoRewardFlag()})
+
+
+@pytest.mark.parametrize(
+    ("model", "message"),
+    [
+        (WrongNx(), r"WrongNx.discrete_dynamics\(\) is .*x of 2, u of 1, x_next of 2 entries.*nx=3, nu=1"),
+        (ValuePastNx(), r"ValuePastNx.value_input\(x \(2,\), ref \(1,\)\) failed on CasADi symbols.*out of bounds"),
+        (WrongNValue(), r"WrongNValue.value_input\(x, ref\) has 2 entries, but WrongNValue.n_value=3"),
+        (WrongBounds(), r"WrongBounds.bounds\(\) gives u_lb of 2 entries; expected 1"),
+    ],
+)
+def test_inconsistent_sizes_are_named(model, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        check_prediction_model(model)
+    with pytest.raises(ValueError, match=message):
+        DVMPC("MpcPolicy", double_integrator_env(), policy_kwargs={"prediction_model": model})
+
+
+def test_the_robots_conform() -> None:
+    from cartpole_envs.prediction import CartPolePredictionModel
+    from ugv_envs.prediction import UGVPredictionModel
+
+    for reward in ("dense", "sparse"):
+        check_prediction_model(UGVPredictionModel(reward=reward))
+        check_prediction_model(CartPolePredictionModel(reward=reward))
+    check_prediction_model(DoubleIntegrator())

@@ -129,7 +129,16 @@ class PredictionModel(Protocol):
 
 
 def check_prediction_model(model: Any) -> None:
-    """Raise ``TypeError`` naming what is missing if ``model`` does not implement :class:`PredictionModel`."""
+    """Check that ``model`` implements :class:`PredictionModel` consistently, as SB3's ``check_env`` checks an env.
+
+    Run at construction (policy and solver), so that a model that cannot work fails there with a message that names
+    the member, rather than later inside CasADi or the solver. It checks that every member is present, that the sizes
+    are ints of the right sign and ``dt`` a positive number, and, on one symbolic evaluation, that the CasADi members
+    agree with ``nx``, ``nu``, ``nr`` and ``n_value``, and that ``bounds()`` has the sizes ``(nx, nx, nu, nu)``.
+
+    :raises TypeError: naming the members ``model`` lacks
+    :raises ValueError: naming a size, shape or value that disagrees with the others
+    """
     missing = [
         name
         for name in (*PredictionModel.__annotations__, *(m for m in dir(PredictionModel) if not m.startswith("_")))
@@ -137,6 +146,98 @@ def check_prediction_model(model: Any) -> None:
     ]
     if missing:
         raise TypeError(f"{type(model).__name__} is not a PredictionModel: it lacks {sorted(set(missing))}.")
+    _check_sizes(model)
+    _check_dynamics(model, "discrete_dynamics", required=True)
+    _check_dynamics(model, "dynamics", required=False)
+    _check_expressions(model)
+    _check_bounds(model)
+
+
+def _is_int(value: Any, low: int) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)) and value >= low
+
+
+def _check_sizes(model: Any) -> None:
+    name = type(model).__name__
+    for attribute, low in (("nx", 1), ("nu", 1), ("nr", 0), ("n_value", 1), ("max_horizon", 1)):
+        value = getattr(model, attribute)
+        if not _is_int(value, low):
+            raise ValueError(f"{name}.{attribute}={value!r} must be an int >= {low}.")
+    dt = model.dt
+    if not (isinstance(dt, (int, float, np.floating)) and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"{name}.dt={dt!r} must be a finite number > 0 (the control period in seconds).")
+
+
+def _numel(shape: tuple[int, int]) -> int:
+    return int(shape[0] * shape[1])
+
+
+def _check_dynamics(model: Any, member: str, required: bool) -> None:
+    """``member()`` must be ``Function([x (nx), u (nu)], [x_next (nx), ...])``. The continuous ``dynamics`` is read
+    only by the DMPC Lie stage: a model that raises ``NotImplementedError`` there is let through."""
+    name = type(model).__name__
+    try:
+        f = getattr(model, member)()
+    except NotImplementedError:
+        if required:
+            raise
+        return
+    expected = f"Function([x ({model.nx},), u ({model.nu},)], [x_next ({model.nx},)]) by nx={model.nx}, nu={model.nu}"
+    if not isinstance(f, ca.Function):
+        raise ValueError(f"{name}.{member}() returned {type(f).__name__}; expected a casadi.Function {expected}.")
+    if f.n_in() != 2 or f.n_out() < 1:
+        raise ValueError(f"{name}.{member}() is {f} ({f.n_in()} inputs, {f.n_out()} outputs); expected {expected}.")
+    sizes = (_numel(f.size_in(0)), _numel(f.size_in(1)), _numel(f.size_out(0)))
+    if sizes != (model.nx, model.nu, model.nx):
+        raise ValueError(
+            f"{name}.{member}() is {f}: x of {sizes[0]}, u of {sizes[1]}, x_next of {sizes[2]} entries, which disagrees "
+            f"with the model's sizes; expected {expected}. Make nx and nu the sizes the dynamics use."
+        )
+
+
+def _evaluated(model: Any, member: str, **args: ca.SX) -> ca.SX:
+    """``model.member(*args)`` on symbols, with a failure inside it (an index past ``nx``, say) named by member."""
+    try:
+        return ca.SX(getattr(model, member)(*args.values()))
+    except Exception as e:
+        shapes = ", ".join(f"{label} ({a.numel()},)" for label, a in args.items())
+        lines = [line for line in str(e).splitlines() if line.strip()] or [""]
+        raise ValueError(
+            f"{type(model).__name__}.{member}({shapes}) failed on CasADi symbols of the model's sizes nx={model.nx}, "
+            f"nu={model.nu}, nr={model.nr}: {type(e).__name__}: {lines[-1].strip()}"
+        ) from e
+
+
+def _check_expressions(model: Any) -> None:
+    """``value_input`` gives ``n_value`` entries and (a differentiable) ``reward`` a scalar, on symbols of nx, nu, nr."""
+    name = type(model).__name__
+    x, u, ref = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu), ca.SX.sym("ref", model.nr)
+    value = _evaluated(model, "value_input", x=x, ref=ref)
+    if value.numel() != model.n_value:
+        raise ValueError(
+            f"{name}.value_input(x, ref) has {value.numel()} entries, but {name}.n_value={model.n_value}: they must agree "
+            "(n_value is the critic's input size)."
+        )
+    if model.reward_is_differentiable:
+        reward = _evaluated(model, "reward", x=x, u=u, ref=ref)
+        if reward.numel() != 1:
+            raise ValueError(f"{name}.reward(x, u, ref) has shape {reward.shape}; expected a scalar.")
+
+
+def _check_bounds(model: Any) -> None:
+    name = type(model).__name__
+    bounds = model.bounds()
+    labels, sizes = ("x_lb", "x_ub", "u_lb", "u_ub"), (model.nx, model.nx, model.nu, model.nu)
+    if not isinstance(bounds, (tuple, list)) or len(bounds) != 4:
+        raise ValueError(f"{name}.bounds() must return (x_lb (nx,), x_ub (nx,), u_lb (nu,), u_ub (nu,)), got {bounds!r}.")
+    arrays = [np.asarray(b, dtype=float).reshape(-1) for b in bounds]
+    for label, size, array in zip(labels, sizes, arrays, strict=True):
+        if array.shape != (size,):
+            raise ValueError(f"{name}.bounds() gives {label} of {array.size} entries; expected {size} (nx={model.nx}, "
+                             f"nu={model.nu}).")  # fmt: skip
+    for lo, hi, what in ((arrays[0], arrays[1], "x"), (arrays[2], arrays[3], "u")):
+        if np.any(lo > hi):
+            raise ValueError(f"{name}.bounds(): {what}_lb > {what}_ub at entries {np.flatnonzero(lo > hi).tolist()}.")
 
 
 FAST_PATH_MEMBERS: tuple[str, ...] = ("observation_function", "shift_function", "action_function")

@@ -37,6 +37,21 @@ _DIVERGENCE_HINT = (
 )
 
 
+def _count(bad: np.ndarray | th.Tensor) -> str:
+    """``"1 non-finite entry"``, ``"n non-finite entries"``."""
+    n = int(bad.sum())
+    return f"{n} non-finite {'entry' if n == 1 else 'entries'}"
+
+
+def _entries(values: np.ndarray, envs: list[int], at_most: int = 5) -> str:
+    """``env i, entry j: value`` of the first ``at_most`` non-finite entries of ``values (n_rows, n)``, whose rows are
+    the envs ``envs``."""
+    bad = np.argwhere(~np.isfinite(values))
+    entry = (lambda j: f", entry {j}") if values.shape[1] > 1 else (lambda j: "")
+    shown = [f"env {envs[i]}{entry(j)}: {values[i, j]}" for i, j in bad[:at_most]]
+    return "; ".join(shown) + ("; ..." if len(bad) > at_most else "")
+
+
 class DVMPC(OffPolicyAlgorithm):
     """Deep Value MPC: an MPC actor (TDMPC or DMPC) with a learned value critic, the paper's Algorithm 1.
 
@@ -233,6 +248,7 @@ class DVMPC(OffPolicyAlgorithm):
         self._ep_sq_error: np.ndarray = np.zeros(self.n_envs)
         self._ep_steps: np.ndarray = np.zeros(self.n_envs, dtype=int)
         self._tracking_rmse_buffer: deque[float] = deque(maxlen=self._stats_window_size)
+        self._warned_positive_reward = False
 
     def _create_aliases(self) -> None:
         # As SAC's actor/critic aliases: the critic and its target are the policy's modules, saved through the policy.
@@ -285,9 +301,62 @@ class DVMPC(OffPolicyAlgorithm):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        self._check_transition(new_obs, reward, dones, infos)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         # SB3's off-policy loop does not track episode starts; the MPC needs them to drop its warm start.
         self._last_episode_starts = np.asarray(dones, dtype=bool).copy()
+
+    def _check_transition(
+        self, new_obs: np.ndarray | dict[str, np.ndarray], reward: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]]
+    ) -> None:
+        """Refuse a step whose observation or reward is not finite, before it reaches the buffer (and the loss, whose
+        non-finite value would otherwise be blamed on the learning rate); warn once about a positive reward that the
+        value's output cannot fit."""
+        n_envs = len(dones)
+        envs = list(range(n_envs))
+        parts = {
+            "reward": (np.asarray(reward, dtype=np.float64).reshape(n_envs, 1), envs),
+            "next observation": (np.asarray(new_obs, dtype=np.float64).reshape(n_envs, -1), envs),
+        }
+        for i, done in enumerate(dones):
+            if done and infos[i].get("terminal_observation") is not None:
+                parts["terminal observation"] = (np.asarray(infos[i]["terminal_observation"], dtype=np.float64)[None], [i])
+        for what, (values, rows) in parts.items():
+            bad = ~np.isfinite(values)
+            if bad.any():
+                raise ValueError(
+                    f"The env produced {_count(bad)} (NaN or inf) in its {what} at env step {self.num_timesteps} "
+                    f"({_entries(values, rows)}). DVMPC stores what env.step() returns and cannot learn from such values; "
+                    "make the env's observations and rewards finite."
+                )
+        self._warn_positive_reward(parts["reward"][0], "stored")
+
+    def _check_batch(self, data: ReplayBufferSamples) -> None:
+        """Refuse a replay batch with non-finite observations or rewards before any loss is computed: they came from
+        the env (or from whatever filled the buffer), not from the critic's settings."""
+        parts = {"observation": data.observations, "next observation": data.next_observations, "reward": data.rewards}
+        for what, values in parts.items():
+            bad = ~th.isfinite(values)
+            if bad.any():
+                raise ValueError(
+                    f"The replay batch of update {self._n_updates} holds {_count(bad)} (NaN or inf) in "
+                    f"its {what}s (of {values.numel()}): the env produced them (the buffer holds what env.step() "
+                    "returned), not the learning rate, beta or gamma; make the env's observations and rewards finite."
+                )
+        self._warn_positive_reward(data.rewards.detach().cpu().numpy(), "sampled")
+
+    def _warn_positive_reward(self, rewards: np.ndarray, how: str) -> None:
+        # Once per model: the first positive reward says what is wrong; more of them say nothing new.
+        if self._warned_positive_reward or self.policy.value_output != "nonpositive" or not np.any(rewards > 0):
+            return
+        self._warned_positive_reward = True
+        warnings.warn(
+            f"DVMPC {how} the reward {float(np.max(rewards)):g} > 0, but the value's output is 'nonpositive' (V <= 0, "
+            "made for rewards <= 0), so returns above 0 are fitted wrong. Pass policy_kwargs={'value_output': 'linear'} "
+            "for rewards of either sign, or shift the env's rewards to <= 0.",
+            UserWarning,
+            stacklevel=3,
+        )
 
     def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
         super()._update_info_buffer(infos, dones)
@@ -399,11 +468,13 @@ class DVMPC(OffPolicyAlgorithm):
         for _ in range(gradient_steps):
             self._n_updates += 1
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            self._check_batch(data)
             parts = self.critic_loss(data)
             if not th.isfinite(parts["loss"]):
                 raise FloatingPointError(
-                    f"The critic loss became non-finite at update {self._n_updates} (mse={parts['mse'].item()}, "
-                    f"grad_penalty={parts['grad_penalty'].item()}); the MPC keeps its last finite weights. " + _DIVERGENCE_HINT
+                    f"The critic loss became non-finite at update {self._n_updates} on a finite batch (mse="
+                    f"{parts['mse'].item()}, grad_penalty={parts['grad_penalty'].item()}); the MPC keeps its last finite "
+                    "weights. " + _DIVERGENCE_HINT
                 )
             self.policy.optimizer.zero_grad()
             parts["loss"].backward()
@@ -511,7 +582,10 @@ class DVMPC(OffPolicyAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         # The aliases are saved in the policy's state dict; episode accumulators belong to the running envs, which are
         # not saved either, nor is the gate's env (the gate itself pickles without its env and evaluator).
-        return [*super()._excluded_save_params(), "critic", "critic_target", "_ep_sq_error", "_ep_steps", "gate_env"]
+        return [
+            *super()._excluded_save_params(), "critic", "critic_target", "_ep_sq_error", "_ep_steps", "gate_env",
+            "_warned_positive_reward",
+        ]  # fmt: skip
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         # The policy's state dict holds the critic and its target; the MPC is rebuilt from policy_kwargs.

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
+from stable_baselines3.common.logger import configure
 from test_sqp import DoubleIntegrator
 
 from sb3_dvmpc import DVMPC
@@ -124,3 +127,87 @@ def test_the_robots_conform() -> None:
         check_prediction_model(UGVPredictionModel(reward=reward))
         check_prediction_model(CartPolePredictionModel(reward=reward))
     check_prediction_model(DoubleIntegrator())
+
+
+# ------------------------------------------------------------------------------------------- non-finite data
+class Corrupt(gym.Wrapper):
+    """Replaces the observation's entries ``obs_entries`` and/or the reward by ``value`` from step ``at`` on."""
+
+    def __init__(self, env: gym.Env, at: int, value: float, obs_entries: tuple[int, ...] = (), reward: bool = False):
+        super().__init__(env)
+        self.at, self.value, self.obs_entries, self.corrupt_reward, self.k = at, value, obs_entries, reward, 0
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.k += 1
+        if self.k >= self.at:
+            obs = obs.copy()
+            obs[list(self.obs_entries)] = self.value
+            reward = self.value if self.corrupt_reward else reward
+        return obs, reward, terminated, truncated, info
+
+
+@pytest.mark.parametrize(
+    ("corruption", "message"),
+    [
+        (dict(at=15, reward=True, value=np.nan), r"produced 1 non-finite entry \(NaN or inf\) in its reward at env step 15"),
+        (dict(at=15, obs_entries=(0, 3), value=np.inf), r"2 non-finite entries .* in its next observation at env step 15"),
+        # The last step of an episode: the bad observation is the terminal one (the next is the reset's).
+        (dict(at=30, obs_entries=(1,), value=np.nan), r"1 non-finite entry .* in its terminal observation at env step 30"),
+    ],
+)
+def test_non_finite_env_data_is_named_when_stored(corruption, message) -> None:
+    # Past learning_starts: the critic is training, and the bad step must be named before it reaches the loss.
+    model = make_model(Corrupt(gym.make(UGV, max_episode_steps=30), **corruption))
+    with pytest.raises(ValueError, match=message + r".*DVMPC stores what env.step\(\) returns"):
+        model.learn(40)
+    stored = corruption["at"] - 1
+    assert model.replay_buffer.size() == stored and np.all(np.isfinite(model.replay_buffer.next_observations[:stored]))
+
+
+def fill(model: DVMPC, n: int, obs_nan: int = 0, next_obs_nan: int = 0, reward: float = -0.1) -> None:
+    rng = np.random.default_rng(0)
+    dim = model.observation_space.shape[0]
+    for _ in range(n):
+        obs, next_obs = rng.uniform(-0.1, 0.1, size=(2, 1, dim)).astype(np.float32)
+        obs[0, :obs_nan] = np.nan
+        next_obs[0, :next_obs_nan] = np.nan
+        model.replay_buffer.add(obs, next_obs, np.zeros((1, 2), np.float32), np.array([reward]), np.array([0.0]), [{}])
+
+
+@pytest.mark.parametrize(
+    ("bad", "message"),
+    [
+        (dict(obs_nan=2), r"holds 32 non-finite entries \(NaN or inf\) in its observations"),  # 2 entries x 16 rows
+        (dict(next_obs_nan=1), r"holds \d+ non-finite entries \(NaN or inf\) in its next observations"),
+        (dict(reward=np.inf), r"holds 16 non-finite entries \(NaN or inf\) in its rewards \(of 16\)"),
+    ],
+)
+def test_a_non_finite_batch_is_blamed_on_the_data_not_the_learning_rate(bad, message) -> None:
+    model = make_model(mirror=False)
+    model._logger = configure(None, [])
+    fill(model, 20, **bad)
+    with pytest.raises(ValueError, match=message + r".*the env produced them.*not the learning rate, beta or gamma"):
+        model.train(gradient_steps=1, batch_size=16)
+
+
+def test_a_diverging_loss_on_finite_data_still_blames_the_settings() -> None:
+    model = make_model(mirror=False)
+    model._logger = configure(None, [])
+    fill(model, 20, reward=-1e38)  # finite rewards whose squared errors overflow
+    with pytest.raises(FloatingPointError, match="learning_rate"):
+        model.train(gradient_steps=1, batch_size=16)
+
+
+# ---------------------------------------------------------------------------------------------- positive rewards
+def test_a_positive_reward_under_the_nonpositive_value_warns_once() -> None:
+    model = make_model(Corrupt(gym.make(UGV, max_episode_steps=30), at=5, value=0.5, reward=True))
+    with pytest.warns(UserWarning, match=r"DVMPC stored the reward 0.5 > 0.*'nonpositive'.*'value_output': 'linear'") as rec:
+        model.learn(20)
+    assert sum("reward 0.5 > 0" in str(w.message) for w in rec) == 1
+    # The linear output allows positive values: no warning.
+    linear = make_model(Corrupt(gym.make(UGV, max_episode_steps=30), at=5, value=0.5, reward=True),
+                        policy_kwargs={"net_arch": [8], "value_output": "linear"})  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        linear.learn(20)

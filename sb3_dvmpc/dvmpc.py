@@ -394,6 +394,7 @@ class DVMPC(OffPolicyAlgorithm):
             self.logger.record("mpc/solve_ms", stats["solve_ms"])
             self.logger.record("mpc/sqp_iterations", stats["sqp_iterations"])
         self.logger.record("mpc/failures", int(self.policy.solver.n_failures))
+        self.logger.record("mpc/obs_out_of_bounds", self.policy.n_out_of_bounds)
         self.policy.reset_mpc_stats()
         if len(self._tracking_rmse_buffer) > 0:
             self.logger.record("rollout/tracking_rmse", safe_mean(list(self._tracking_rmse_buffer)))

@@ -235,6 +235,12 @@ class MpcPolicy(BasePolicy):
         # update, unless DVMPC gates the updates; then the last accepted ones.
         self.register_buffer("actor_parameters", th.as_tensor(self.value_net.mpc_parameters()))
         self.solver = MpcSolver(prediction_model, self.settings, self.value_spec)
+        self._obs_low = np.asarray(observation_space.low, dtype=np.float64)
+        self._obs_high = np.asarray(observation_space.high, dtype=np.float64)
+        self._obs_bounded = bool(np.isfinite(self._obs_low).any() or np.isfinite(self._obs_high).any())
+        self._warned_out_of_bounds = False
+        self.n_out_of_bounds = 0
+        """Observations (rows) given to :meth:`predict` so far that lay outside the observation space's bounds."""
         self.last_results: list[MpcResult] = []
         """The MPC's result (plan, status, solve time) for each row of the last :meth:`predict` call."""
         self.reset_mpc_stats()
@@ -392,6 +398,8 @@ class MpcPolicy(BasePolicy):
         if obs.shape[-1] != obs_dim or obs.ndim not in (1, 2):
             raise ValueError(f"Observation of shape {obs.shape}; expected ({obs_dim},) or (n_envs, {obs_dim}).")
         batch = obs.reshape(-1, obs_dim)
+        if self._obs_bounded:
+            self._check_bounds(batch)
         starts = np.zeros(len(batch), dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
         starts = np.broadcast_to(starts.reshape(-1), (len(batch),))
         actions = np.empty((len(batch), *self.action_space.shape), dtype=np.float32)  # type: ignore[misc]
@@ -405,6 +413,32 @@ class MpcPolicy(BasePolicy):
             actions[i] = result.action
         actions = np.clip(actions, self.action_space.low, self.action_space.high)  # type: ignore[attr-defined]
         return (actions if vectorized else actions[0]), state
+
+    def _check_bounds(self, batch: np.ndarray) -> None:
+        """Count the rows of ``batch (n, obs_dim)`` outside the observation space, and warn about the first such one
+        (once per policy): the MPC plans from them as they are, where a far-off observation makes the QP fail
+        (``qp_inaccurate``) and the step fall back to a safe action, which says nothing of the cause."""
+        out = (batch < self._obs_low) | (batch > self._obs_high)
+        if not out.any():
+            return
+        rows = out.any(axis=1)
+        self.n_out_of_bounds += int(rows.sum())
+        if self._warned_out_of_bounds:
+            return
+        self._warned_out_of_bounds = True
+        row = int(np.argmax(rows))
+        entries = np.flatnonzero(out[row])
+        shown = "; ".join(
+            f"entry {j}: {batch[row, j]:.6g} not in [{self._obs_low[j]:.6g}, {self._obs_high[j]:.6g}]" for j in entries[:5]
+        )
+        more = f"; and {len(entries) - 5} more" if len(entries) > 5 else ""
+        warnings.warn(
+            f"MpcPolicy got an observation outside its observation space ({shown}{more}). The MPC plans from it as it is; "
+            "far outside, its QP may fail (qp_inaccurate) and the step act safely. Warned once per policy; DVMPC logs the "
+            "count as mpc/obs_out_of_bounds.",
+            UserWarning,
+            stacklevel=3,
+        )
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         assert isinstance(observation, th.Tensor)

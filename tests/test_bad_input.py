@@ -131,11 +131,16 @@ def test_the_robots_conform() -> None:
 
 # ------------------------------------------------------------------------------------------- non-finite data
 class Corrupt(gym.Wrapper):
-    """Replaces the observation's entries ``obs_entries`` and/or the reward by ``value`` from step ``at`` on."""
+    """Replaces the observation's entries ``obs_entries`` and/or the reward by ``value`` from step ``at`` of every
+    episode on."""
 
     def __init__(self, env: gym.Env, at: int, value: float, obs_entries: tuple[int, ...] = (), reward: bool = False):
         super().__init__(env)
         self.at, self.value, self.obs_entries, self.corrupt_reward, self.k = at, value, obs_entries, reward, 0
+
+    def reset(self, **kwargs):
+        self.k = 0
+        return self.env.reset(**kwargs)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -211,3 +216,33 @@ def test_a_positive_reward_under_the_nonpositive_value_warns_once() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
         linear.learn(20)
+
+
+# ----------------------------------------------------------------------------------- observations out of bounds
+def test_an_observation_outside_the_space_warns_once_and_is_counted() -> None:
+    model = make_model()
+    obs, _ = gym.make(UGV).reset(seed=0)
+    high = model.observation_space.high
+    far = obs.copy()
+    far[[0, 2]] = 10 * high[[0, 2]]
+    bounds = rf"entry 0: {10 * high[0]:.6g} not in \[{-high[0]:.6g}, {high[0]:.6g}\]; entry 2: "
+    with pytest.warns(UserWarning, match=rf"outside its observation space \({bounds}.*qp_inaccurate.*once per policy"):
+        model.predict(far)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        model.predict(np.stack([far, obs, far]))  # counted, not warned again
+        model.predict(obs)
+    assert model.policy.n_out_of_bounds == 3
+
+
+def test_out_of_bounds_observations_are_logged(tmp_path) -> None:
+    import csv
+
+    env = Corrupt(gym.make(UGV, max_episode_steps=10), at=3, value=50.0, obs_entries=(1,))
+    model = make_model(env)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    with pytest.warns(UserWarning, match="entry 1: 50 not in"):
+        model.learn(20, log_interval=1)
+    rows = list(csv.DictReader((tmp_path / "progress.csv").open()))
+    # Steps 3..9 of each 10-step episode are planned from out of bounds (the 10th is terminal, never planned from).
+    assert [int(float(r["mpc/obs_out_of_bounds"])) for r in rows] == [7, 14]

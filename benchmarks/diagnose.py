@@ -160,7 +160,7 @@ def main(argv: list[str] | None = None) -> None:
         plot_compare([args.model, *args.compare], args.reward, args.path, args.tau, args.mode, args.out)
 
     env = gym.make(ENV_IDS[args.reward], path=args.path, turn_time_constant=args.tau)
-    model = DVMPC.load(args.model, env=env)
+    model = DVMPC.load(args.model, env=env, prediction_model="saved")  # diagnose the model as saved, on any reward
     if args.mode:
         model.policy.mode = args.mode
     l = model.policy.prediction_model.params.l  # noqa: E741

@@ -31,10 +31,29 @@ SelfDVMPC = TypeVar("SelfDVMPC", bound="DVMPC")
 DEFAULT_TIMESTEPS: int = 3_000
 """The budget of ``learn()`` without an argument: the paper's real robot learned from about 3,000 samples."""
 
+LOAD_PREDICTION_MODELS: tuple[str, ...] = ("check", "saved", "env")
+"""What :meth:`DVMPC.load` may do when the env's prediction model differs from the saved one."""
+
 _DIVERGENCE_HINT = (
     "Likely causes: a too large learning_rate, a too small beta (Jacobian penalty) or weight_decay, or a gamma too "
     "close to 1 (n-step targets grow as 1/(1-gamma)). Knobs: lower learning_rate, raise beta, lower gamma, lower tau."
 )
+
+
+def _same_model(a: Any, b: Any) -> bool:
+    """Whether two prediction models are the same: by their ``==`` if their class defines one, else by class."""
+    if type(a).__eq__ is object.__eq__ and type(b).__eq__ is object.__eq__:
+        return type(a) is type(b)
+    return bool(a == b)
+
+
+def _differing_fields(a: Any, b: Any) -> str:
+    """``"name: a's vs b's"`` for the instance attributes in which two models of one class differ (``""`` if none)."""
+    if type(a) is not type(b):
+        return f"class: {type(a).__name__} vs {type(b).__name__}"
+    va, vb = getattr(a, "__dict__", {}), getattr(b, "__dict__", {})
+    names = [k for k in sorted(set(va) | set(vb)) if va.get(k) != vb.get(k)]
+    return ", ".join(f"{k}: {va.get(k)!r} vs {vb.get(k)!r}" for k in names)
 
 
 def _count(bad: np.ndarray | th.Tensor) -> str:
@@ -229,6 +248,9 @@ class DVMPC(OffPolicyAlgorithm):
     def _setup_model(self) -> None:
         # What DVMPC adds to SB3's set-up: the prediction model and the MPC's discount and mode in the policy's
         # arguments, and the symmetric n-step replay buffer; then SB3's own builds the buffer, the policy and the rest.
+        choice = self.__dict__.pop("_load_prediction_model", None)  # set by load() only
+        if choice is not None and self.env is not None:
+            self._reconcile_prediction_model(choice)
         self._complete_policy_kwargs()
         if self.replay_buffer_class is None:
             self.replay_buffer_class = SymmetricNStepReplayBuffer
@@ -249,6 +271,45 @@ class DVMPC(OffPolicyAlgorithm):
         self._ep_steps: np.ndarray = np.zeros(self.n_envs, dtype=int)
         self._tracking_rmse_buffer: deque[float] = deque(maxlen=self._stats_window_size)
         self._warned_positive_reward = False
+
+    def _reconcile_prediction_model(self, choice: str) -> None:
+        """At load with an env: keep the saved prediction model if the env's is the same; otherwise do what ``choice``
+        says (``load``'s ``prediction_model``), and refuse by default, naming both."""
+        saved = self.policy_kwargs["prediction_model"]
+        try:
+            given = self.env.env_method("prediction_model")[0]
+        except AttributeError:
+            return  # an env without a model of its own: the saved one is the only one
+        if choice == "saved" or _same_model(saved, given):
+            return
+        if choice == "env":
+            self.policy_kwargs["prediction_model"] = given
+            self._drop_reward_from_mode(given)
+            return
+        spec = self.env.get_attr("spec")[0]
+        differ = _differing_fields(saved, given)
+        raise ValueError(
+            f"DVMPC.load: the env{f' ({spec.id})' if spec is not None else ''} has another prediction model than the saved "
+            f"one{f' (they differ in {differ})' if differ else ''}. Saved: {saved!r}. The env's: {given!r}. Training on "
+            "would fit the critic to this env's rewards while the MPC plans with the saved model. Pass "
+            "prediction_model='saved' to keep the saved model (a deliberate model mismatch, say), or "
+            "prediction_model='env' to plan with the env's from now on (the critic's weights are kept)."
+        )
+
+    def _drop_reward_from_mode(self, model: Any) -> None:
+        """A loaded mode that puts the reward into the cost, for a model whose reward is not differentiable, becomes
+        DMPC without the reward term (the mode DVMPC picks for such a model), with a warning."""
+        kwargs = self.policy_kwargs
+        mode, weight = kwargs.get("mode", "tdmpc"), kwargs.get("reward_weight", 0.0)
+        if getattr(model, "reward_is_differentiable", True) or (mode == "dmpc" and weight == 0) or mode == "expert":
+            return
+        warnings.warn(
+            f"DVMPC.load: the saved mode {mode!r} (reward_weight={weight}) puts the reward into the cost, but the env's "
+            "prediction model's reward is not differentiable; the loaded policy plans in mode 'dmpc' with reward_weight=0.",
+            UserWarning,
+            stacklevel=6,  # the caller of DVMPC.load (through SB3's load, _setup_model and the reconciliation)
+        )
+        kwargs["mode"], kwargs["reward_weight"] = "dmpc", 0.0
 
     def _create_aliases(self) -> None:
         # As SAC's actor/critic aliases: the critic and its target are the policy's modules, saved through the policy.
@@ -566,6 +627,36 @@ class DVMPC(OffPolicyAlgorithm):
             return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
         finally:
             th.set_num_threads(threads)
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfDVMPC],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        prediction_model: str = "check",
+        **kwargs: Any,
+    ) -> SelfDVMPC:
+        """SB3's ``load``, which also checks that ``env`` is the task the model was trained on.
+
+        SB3 checks the env's spaces; the dense and the sparse variant of a task have the same spaces, but not the same
+        prediction model (the MPC's reward). So the env's ``prediction_model()`` is compared with the saved one too.
+
+        :param prediction_model: what to do when they differ: ``"check"`` (the default) raises ``ValueError`` naming
+            both; ``"saved"`` keeps the saved model (it plans as it was trained, e.g. a deliberate model mismatch);
+            ``"env"`` plans with the env's from now on, keeping the critic's weights (a mode that needs the reward in
+            the cost becomes ``"dmpc"`` if the env's reward is not differentiable, with a warning)
+        :param kwargs: see SB3's ``BaseAlgorithm.load``
+        """
+        if prediction_model not in LOAD_PREDICTION_MODELS:
+            raise ValueError(f"DVMPC.load prediction_model={prediction_model!r}; allowed: {LOAD_PREDICTION_MODELS}.")
+        return super().load(
+            path, env=env, device=device, custom_objects=custom_objects, print_system_info=print_system_info,
+            force_reset=force_reset, _load_prediction_model=prediction_model, **kwargs,
+        )  # fmt: skip
 
     def save(
         self,

@@ -246,3 +246,52 @@ def test_out_of_bounds_observations_are_logged(tmp_path) -> None:
     rows = list(csv.DictReader((tmp_path / "progress.csv").open()))
     # Steps 3..9 of each 10-step episode are planned from out of bounds (the 10th is terminal, never planned from).
     assert [int(float(r["mpc/obs_out_of_bounds"])) for r in rows] == [7, 14]
+
+
+# ------------------------------------------------------------------------------------ load with another task's env
+@pytest.fixture(scope="module")
+def saved_dense(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    """A dense-reward model of each robot, trained a few steps and saved."""
+    paths = {}
+    for robot, dense in (("ugv", UGV), ("cartpole", "cartpole_envs:CartPole/SwingUp-v0")):
+        model = make_model(gym.make(dense, max_episode_steps=20), policy_kwargs={"net_arch": [8], "horizon": 5})
+        model.learn(12)
+        paths[robot] = tmp_path_factory.mktemp(robot) / "dense.zip"
+        model.save(paths[robot])
+    return paths
+
+
+@pytest.mark.parametrize(
+    ("robot", "sparse"), [("ugv", "UGV/PathTrackingSparse-v0"), ("cartpole", "CartPole/SwingUpSparse-v0")]
+)
+def test_load_with_the_sparse_env_refuses_the_saved_dense_model(saved_dense, robot, sparse) -> None:
+    env = gym.make(f"{robot}_envs:{sparse}", max_episode_steps=20)
+    message = (
+        rf"the env \({sparse}\) has another prediction model than the saved one \(they differ in reward_type: 'dense' vs "
+        r"'sparse'\)\. Saved: .*reward='dense'.*The env's: .*reward='sparse'.*prediction_model='saved'.*prediction_model='env'"
+    )
+    with pytest.raises(ValueError, match=message):
+        DVMPC.load(saved_dense[robot], env=env)
+    # Explicitly kept: the saved model plans, as trained.
+    kept = DVMPC.load(saved_dense[robot], env=env, prediction_model="saved")
+    assert kept.policy.prediction_model.reward_type == "dense" and kept.policy.mode == "tdmpc"
+    # Explicitly replaced: the env's model plans, in DMPC (its reward cannot be a cost), with the trained critic.
+    with pytest.warns(UserWarning, match=r"saved mode 'tdmpc' .* plans in mode 'dmpc' with reward_weight=0") as rec:
+        switched = DVMPC.load(saved_dense[robot], env=env, prediction_model="env")
+    assert rec[0].filename == __file__  # the warning points at the load call
+    assert switched.policy.prediction_model == env.unwrapped.prediction_model() and switched.policy.mode == "dmpc"
+    for a, b in zip(switched.policy.value_net.parameters(), kept.policy.value_net.parameters(), strict=True):
+        assert bool((a == b).all())
+    switched.learn(5)
+    assert switched.policy.prediction_model.reward_type == "sparse"
+
+
+def test_load_with_the_training_task_or_another_tau_passes(saved_dense) -> None:
+    # The turning lag is the plant's, not the nominal model's: a mismatch experiment loads without a choice.
+    for env in (gym.make(UGV), gym.make(UGV, turn_time_constant=0.8, path="curves")):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", UserWarning)
+            loaded = DVMPC.load(saved_dense["ugv"], env=env)
+        assert loaded.policy.prediction_model.reward_type == "dense"
+    with pytest.raises(ValueError, match=r"prediction_model='both'; allowed: \('check', 'saved', 'env'\)"):
+        DVMPC.load(saved_dense["ugv"], env=gym.make(UGV), prediction_model="both")

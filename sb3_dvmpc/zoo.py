@@ -9,7 +9,10 @@ This module is a thin bridge, not a second trainer. It
   RL Zoo checks ids against gymnasium's registry and names its folders after them) or in the conf file's top-level
   ``gym_packages:`` list (the given ``--conf-file``, else the packaged one of the algorithm), which RL Zoo ignores;
 * defaults ``--conf-file`` to the packaged ``zoo_configs/<algo>.yml`` when that file has an entry for the env (or a
-  ``default:`` one); otherwise RL Zoo's own hyperparameter files apply;
+  ``default:`` one); otherwise RL Zoo's own hyperparameter files apply, and when they have none either, ``train``
+  says so and points at the template ``zoo_configs/template.yml`` (a DVMPC entry to copy for a new robot);
+* lists every env package it imported for ``train`` under RL Zoo's ``--gym-packages``, which RL Zoo saves in the run's
+  ``args.yml``: ``enjoy`` and ``record-video`` import the packages of the run they replay from there;
 * makes ``-optimize`` (and ``--trial-id``) use a local Optuna journal file (``<log folder>/<algo>/<env>_optuna.log``)
   and the study name ``<algo>_<env>`` unless ``--storage``/``--study-name`` say otherwise. An RDB URL (SQLite, PostgreSQL)
   lets several processes or machines work on one study;
@@ -64,6 +67,10 @@ Runs RL Zoo's own scripts with DVMPC registered as --algo dvmpc, the env package
 ids and of the conf file's `gym_packages:` imported, and the packaged zoo_configs/<algo>.yml as the default
 --conf-file. `dvmpc-zoo <command> -h` lists that command's arguments.
 """
+
+
+TEMPLATE = "template"
+"""Name of the packaged config template (``zoo_configs/template.yml``): a DVMPC entry to copy for a new robot."""
 
 
 def config_path(algo: str) -> Path | None:
@@ -274,6 +281,77 @@ def _config_has_entry(path: Path, env_id: str) -> bool:
     return env_id in entries or "default" in entries
 
 
+def _no_entry(env_id: str, conf: Path | str) -> str:
+    """The message for a conf file without an entry for ``env_id``, pointing at the template."""
+    template = config_path(TEMPLATE)
+    return (
+        f"dvmpc-zoo train: no entry for {env_id} in {conf} (nor a 'default:' one); pass -conf FILE with an entry for "
+        f"{env_id}. A template to copy: {template}"
+    )
+
+
+def _rl_zoo_has_entry(algo: str, env_id: str) -> bool:
+    """Whether RL Zoo's own hyperparameter file of ``algo`` (its fallback without ``--conf-file``) has the entry."""
+    import rl_zoo3
+
+    root = Path(rl_zoo3.__file__).parent
+    for folder in (root / "hyperparams", root.parent / "hyperparams"):  # the installed package, or a checkout
+        if (folder / f"{algo}.yml").is_file():
+            return _config_has_entry(folder / f"{algo}.yml", env_id)
+    return False
+
+
+def _run_packages(argv: Sequence[str]) -> list[str]:
+    """The env packages a run needs, in order and once each: ``--gym-packages``, the modules of ``module:Id`` ids and
+    the conf file's ``gym_packages:``."""
+    modules = [value.partition(":")[0] for _, _, value in _option_values(argv, ("--env",)) if ":" in value]
+    return list(dict.fromkeys([*_gym_packages(argv), *modules, *_config_packages(_conf_file(argv))]))
+
+
+def _set_gym_packages(argv: list[str], packages: Sequence[str]) -> None:
+    """Replace every ``--gym-packages`` group in ``argv`` by one that lists ``packages`` (none if empty)."""
+    i = 0
+    while i < len(argv):
+        if argv[i] == "--gym-packages":
+            j = i + 1
+            while j < len(argv) and not argv[j].startswith("-"):
+                j += 1
+            del argv[i:j]
+        else:
+            i += 1
+    if packages:
+        argv += ["--gym-packages", *packages]
+
+
+def _saved_run_args(argv: Sequence[str]) -> dict[str, Any]:
+    """The ``args.yml`` RL Zoo saved with the run that ``enjoy``/``record-video`` will load (the same folder, algo,
+    env and ``--exp-id``, 0 meaning the latest), or ``{}`` if there is none (RL Zoo then reports the missing run)."""
+    from huggingface_sb3 import EnvironmentName
+    from rl_zoo3.utils import get_latest_run_id
+
+    folder = _last_value(argv, ("-f", "--folder"), "rl-trained-agents")
+    algo = _last_value(argv, ("--algo",), "ppo")
+    env_name = EnvironmentName(_last_value(argv, ("--env",), "CartPole-v1"))
+    exp_id = int(_last_value(argv, ("--exp-id",), "0"))
+    if exp_id == 0:
+        exp_id = get_latest_run_id(str(Path(folder, algo)), env_name)
+    run = Path(folder, algo, f"{env_name}_{exp_id}") if exp_id > 0 else Path(folder, algo)
+    path = run / str(env_name) / "args.yml"
+    if not path.is_file():
+        return {}
+    with path.open() as f:
+        return dict(yaml.load(f, Loader=yaml.UnsafeLoader) or {})  # RL Zoo writes an OrderedDict
+
+
+def _import_run_packages(argv: Sequence[str]) -> None:
+    """Import the env packages the run was trained with: its ``--gym-packages`` (``dvmpc-zoo train`` lists there the
+    conf file's and the ``module:Id`` ones too) and its conf file's ``gym_packages:`` if the file is still there."""
+    args = _saved_run_args(argv)
+    conf = args.get("conf_file")
+    for name in (*(args.get("gym_packages") or []), *_config_packages(Path(conf) if conf else None)):
+        importlib.import_module(name)
+
+
 def _prepare_train(argv: list[str]) -> list[str]:
     """Train arguments with the bridge's defaults filled in (conf file, journal storage, study name)."""
     from huggingface_sb3 import EnvironmentName
@@ -281,7 +359,9 @@ def _prepare_train(argv: list[str]) -> list[str]:
     argv = list(argv)
     _import_env_packages(argv)
     env_names = ("--env",)
+    packages = _run_packages(argv)
     _normalize_env_args(argv, env_names)
+    _set_gym_packages(argv, packages)  # RL Zoo records them in the run's args.yml, where enjoy finds them again
     # The defaults are RL Zoo's own.
     algo = _last_value(argv, ("--algo",), "ppo")
     env_id = _last_value(argv, env_names, "CartPole-v1")
@@ -290,6 +370,13 @@ def _prepare_train(argv: list[str]) -> list[str]:
         packaged = config_path(algo)
         if packaged is not None and _config_has_entry(packaged, env_id):
             argv += ["--conf-file", str(packaged)]
+        elif not _rl_zoo_has_entry(algo, env_id):
+            raise SystemExit(_no_entry(env_id, packaged if packaged is not None else f"zoo_configs/{algo}.yml (not packaged)"))
+    else:
+        given = Path(_option_values(argv, ("-conf", "--conf-file"))[-1][2])
+        # A missing file is left for RL Zoo to report (it names the path); a YAML file without the entry is said here.
+        if given.suffix in (".yml", ".yaml") and given.is_file() and not _config_has_entry(given, env_id):
+            raise SystemExit(_no_entry(env_id, given))
 
     if algo == "dvmpc":
         _base_policy_kwargs.clear()
@@ -360,6 +447,7 @@ def _prepare_replay(argv: list[str], command: str) -> list[str]:
     argv = list(argv)
     _import_env_packages(argv)
     _normalize_env_args(argv, ("--env",))
+    _import_run_packages(argv)
     if command == "enjoy" and not _has_option(argv, ("--no-render",)):
         env_id = _last_value(argv, ("--env",), "CartPole-v1")
         if "human" not in _render_modes(env_id):

@@ -394,3 +394,70 @@ def test_plot_writes_a_png(sac_run: Path) -> None:
 def test_plot_without_seaborn_says_what_to_install() -> None:
     with pytest.raises(SystemExit, match="seaborn"):
         zoo.main(["plot", "--algo", "sac", "--env", ENV, "-f", "logs"])
+
+
+# ------------------------------------------------------------------------------------- no entry, and the template
+def test_train_without_an_entry_names_the_id_the_file_and_the_template(tmp_path: Path) -> None:
+    template = zoo.config_path(zoo.TEMPLATE)
+    assert template is not None and template.name == "template.yml"
+    message = rf"no entry for MyRobot/Task-v0 in {re.escape(str(zoo.config_path('dvmpc')))} .*pass -conf FILE"
+    with pytest.raises(SystemExit, match=message + rf".*template to copy: {re.escape(str(template))}"):
+        zoo.main(["train", "--algo", "dvmpc", "--env", "MyRobot/Task-v0", "-f", str(tmp_path)])
+    conf = tmp_path / "mine.yml"
+    conf.write_text(f"{ENV}:\n  n_timesteps: 10\n")
+    with pytest.raises(SystemExit, match=rf"no entry for {SPARSE_ENV} in {re.escape(str(conf))} .*template.yml"):
+        zoo._prepare_train(["--algo", "dvmpc", "--env", SPARSE_ENV, "-conf", str(conf)])
+
+
+def test_the_template_has_every_key_of_the_dvmpc_entries_and_builds(tmp_path: Path) -> None:
+    import rl_zoo3.exp_manager
+
+    template = zoo.config_path(zoo.TEMPLATE)
+    text = template.read_text()
+    entries = yaml.safe_load(text)
+    assert entries[zoo.CONFIG_PACKAGES_KEY] == ["my_robot"] and set(entries) == {zoo.CONFIG_PACKAGES_KEY, "MyRobot/Task-v0"}
+    entry = entries["MyRobot/Task-v0"]
+    packaged = {k: v for k, v in yaml.safe_load(zoo.config_path("dvmpc").read_text()).items() if k != zoo.CONFIG_PACKAGES_KEY}
+    # Every key the packaged entries use; replay_buffer_kwargs (the mirror maps) only as a comment, for a robot with them.
+    assert set(entry) | {"replay_buffer_kwargs"} == set().union(*packaged.values())
+    assert "# replay_buffer_kwargs:" in text and "#   mirror_obs:" in text
+    policy_keys = set().union(*(eval(e["policy_kwargs"], vars(rl_zoo3.exp_manager)) for e in packaged.values()))
+    assert set(eval(entry["policy_kwargs"], vars(rl_zoo3.exp_manager))) == policy_keys
+    # Copied for a robot (here the UGV), it builds the model the way dvmpc-zoo train does.
+    conf = tmp_path / "ugv.yml"
+    conf.write_text(text.replace("MyRobot/Task-v0", ENV).replace("[my_robot]", "[ugv_envs]"))
+    model = zoo.build_model("dvmpc", ENV, tmp_path / "logs", conf_file=conf)
+    assert model.gamma == entry["gamma"] and model.policy.mode == "tdmpc" and model.policy.net_arch == (64, 64)
+    model.env.close()
+
+
+# ------------------------------------------------------------------------------ enjoy imports the run's packages
+def test_train_records_the_env_packages_for_replay(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    argv = zoo._prepare_train(["--algo", "sac", "--env", "ugv_envs:UGV/PathTracking-v0", "--gym-packages", "json"])
+    assert argv[argv.index("--gym-packages") :][:4] == ["--gym-packages", "json", "ugv_envs", "cartpole_envs"]
+    assert argv.count("--gym-packages") == 1
+
+    # A run whose packages only its args.yml names: a package of its own, and a conf file naming another.
+    import gymnasium as gym
+
+    names = {kind: f"{kind}_pkg_{tmp_path.name}" for kind in ("run", "conf")}
+    for kind, name in names.items():
+        env_id = f"replay_{kind}/Pendulum-v0"
+        (tmp_path / f"{name}.py").write_text(f"import gymnasium\ngymnasium.register('{env_id}', "
+                                             "'gymnasium.envs.classic_control:PendulumEnv')\n")  # fmt: skip
+    monkeypatch.syspath_prepend(str(tmp_path))
+    conf = tmp_path / "conf.yml"
+    conf.write_text(f"gym_packages: [{names['conf']}]\n")
+    env_name = str(EnvironmentName("replay_run/Pendulum-v0"))
+    run_dir = tmp_path / "logs" / "sac" / f"{env_name}_2" / env_name
+    run_dir.mkdir(parents=True)
+    (run_dir / "args.yml").write_text(yaml.dump({"gym_packages": [names["run"]], "conf_file": str(conf)}))
+    assert "replay_run/Pendulum-v0" not in gym.registry and "replay_conf/Pendulum-v0" not in gym.registry
+    zoo._prepare_replay(["--algo", "sac", "--env", "replay_run/Pendulum-v0", "-f", str(tmp_path / "logs")], "record-video")
+    assert "replay_run/Pendulum-v0" in gym.registry and "replay_conf/Pendulum-v0" in gym.registry
+
+
+def test_the_trained_run_lists_its_packages(dvmpc_run: Path) -> None:
+    args = yaml.load((dvmpc_run / "logs" / "dvmpc" / f"{FOLDER}_1" / FOLDER / "args.yml").read_text(),
+                     Loader=yaml.UnsafeLoader)  # fmt: skip
+    assert args["gym_packages"] == ["ugv_envs", "cartpole_envs"]

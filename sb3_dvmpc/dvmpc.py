@@ -23,6 +23,7 @@ from stable_baselines3.common.utils import polyak_update, safe_mean
 
 from sb3_dvmpc.buffers import PlanStateBuffer, SymmetricNStepReplayBuffer
 from sb3_dvmpc.gate import ActorGate
+from sb3_dvmpc.mpc.interface import check_prediction_model
 from sb3_dvmpc.policies import MpcPolicy
 
 SelfDVMPC = TypeVar("SelfDVMPC", bound="DVMPC")
@@ -30,10 +31,44 @@ SelfDVMPC = TypeVar("SelfDVMPC", bound="DVMPC")
 DEFAULT_TIMESTEPS: int = 3_000
 """The budget of ``learn()`` without an argument: the paper's real robot learned from about 3,000 samples."""
 
+LOAD_PREDICTION_MODELS: tuple[str, ...] = ("check", "saved", "env")
+"""What :meth:`DVMPC.load` may do when the env's prediction model differs from the saved one."""
+
 _DIVERGENCE_HINT = (
     "Likely causes: a too large learning_rate, a too small beta (Jacobian penalty) or weight_decay, or a gamma too "
     "close to 1 (n-step targets grow as 1/(1-gamma)). Knobs: lower learning_rate, raise beta, lower gamma, lower tau."
 )
+
+
+def _same_model(a: Any, b: Any) -> bool:
+    """Whether two prediction models are the same: by their ``==`` if their class defines one, else by class."""
+    if type(a).__eq__ is object.__eq__ and type(b).__eq__ is object.__eq__:
+        return type(a) is type(b)
+    return bool(a == b)
+
+
+def _differing_fields(a: Any, b: Any) -> str:
+    """``"name: a's vs b's"`` for the instance attributes in which two models of one class differ (``""`` if none)."""
+    if type(a) is not type(b):
+        return f"class: {type(a).__name__} vs {type(b).__name__}"
+    va, vb = getattr(a, "__dict__", {}), getattr(b, "__dict__", {})
+    names = [k for k in sorted(set(va) | set(vb)) if va.get(k) != vb.get(k)]
+    return ", ".join(f"{k}: {va.get(k)!r} vs {vb.get(k)!r}" for k in names)
+
+
+def _count(bad: np.ndarray | th.Tensor) -> str:
+    """``"1 non-finite entry"``, ``"n non-finite entries"``."""
+    n = int(bad.sum())
+    return f"{n} non-finite {'entry' if n == 1 else 'entries'}"
+
+
+def _entries(values: np.ndarray, envs: list[int], at_most: int = 5) -> str:
+    """``env i, entry j: value`` of the first ``at_most`` non-finite entries of ``values (n_rows, n)``, whose rows are
+    the envs ``envs``."""
+    bad = np.argwhere(~np.isfinite(values))
+    entry = (lambda j: f", entry {j}") if values.shape[1] > 1 else (lambda j: "")
+    shown = [f"env {envs[i]}{entry(j)}: {values[i, j]}" for i, j in bad[:at_most]]
+    return "; ".join(shown) + ("; ..." if len(bad) > at_most else "")
 
 
 class DVMPC(OffPolicyAlgorithm):
@@ -224,6 +259,9 @@ class DVMPC(OffPolicyAlgorithm):
     def _setup_model(self) -> None:
         # What DVMPC adds to SB3's set-up: the prediction model and the MPC's discount and mode in the policy's
         # arguments, and the symmetric n-step replay buffer; then SB3's own builds the buffer, the policy and the rest.
+        choice = self.__dict__.pop("_load_prediction_model", None)  # set by load() only
+        if choice is not None and self.env is not None:
+            self._reconcile_prediction_model(choice)
         self._complete_policy_kwargs()
         if self.replay_buffer_class is None:
             self.replay_buffer_class = SymmetricNStepReplayBuffer
@@ -245,6 +283,46 @@ class DVMPC(OffPolicyAlgorithm):
         self._tracking_rmse_buffer: deque[float] = deque(maxlen=self._stats_window_size)
         self.plan_states = PlanStateBuffer(self.buffer_size, int(self.policy.prediction_model.n_value))
         self._plan_rng = np.random.default_rng(self.seed)
+        self._warned_positive_reward = False
+
+    def _reconcile_prediction_model(self, choice: str) -> None:
+        """At load with an env: keep the saved prediction model if the env's is the same; otherwise do what ``choice``
+        says (``load``'s ``prediction_model``), and refuse by default, naming both."""
+        saved = self.policy_kwargs["prediction_model"]
+        try:
+            given = self.env.env_method("prediction_model")[0]
+        except AttributeError:
+            return  # an env without a model of its own: the saved one is the only one
+        if choice == "saved" or _same_model(saved, given):
+            return
+        if choice == "env":
+            self.policy_kwargs["prediction_model"] = given
+            self._drop_reward_from_mode(given)
+            return
+        spec = self.env.get_attr("spec")[0]
+        differ = _differing_fields(saved, given)
+        raise ValueError(
+            f"DVMPC.load: the env{f' ({spec.id})' if spec is not None else ''} has another prediction model than the saved "
+            f"one{f' (they differ in {differ})' if differ else ''}. Saved: {saved!r}. The env's: {given!r}. Training on "
+            "would fit the critic to this env's rewards while the MPC plans with the saved model. Pass "
+            "prediction_model='saved' to keep the saved model (a deliberate model mismatch, say), or "
+            "prediction_model='env' to plan with the env's from now on (the critic's weights are kept)."
+        )
+
+    def _drop_reward_from_mode(self, model: Any) -> None:
+        """A loaded mode that puts the reward into the cost, for a model whose reward is not differentiable, becomes
+        DMPC without the reward term (the mode DVMPC picks for such a model), with a warning."""
+        kwargs = self.policy_kwargs
+        mode, weight = kwargs.get("mode", "tdmpc"), kwargs.get("reward_weight", 0.0)
+        if getattr(model, "reward_is_differentiable", True) or (mode == "dmpc" and weight == 0) or mode == "expert":
+            return
+        warnings.warn(
+            f"DVMPC.load: the saved mode {mode!r} (reward_weight={weight}) puts the reward into the cost, but the env's "
+            "prediction model's reward is not differentiable; the loaded policy plans in mode 'dmpc' with reward_weight=0.",
+            UserWarning,
+            stacklevel=6,  # the caller of DVMPC.load (through SB3's load, _setup_model and the reconciliation)
+        )
+        kwargs["mode"], kwargs["reward_weight"] = "dmpc", 0.0
 
     def _create_aliases(self) -> None:
         # As SAC's actor/critic aliases: the critic and its target are the policy's modules, saved through the policy.
@@ -268,6 +346,7 @@ class DVMPC(OffPolicyAlgorithm):
         # The MPC discounts with the algorithm's gamma unless told otherwise.
         self.policy_kwargs.setdefault("gamma", self.gamma)
         model = self.policy_kwargs["prediction_model"]
+        check_prediction_model(model)  # before its members are read here: a missing one is named, not an AttributeError
         # TDMPC needs the reward in its cost; a sparse (non-differentiable) reward leaves DMPC, the paper's choice.
         self.policy_kwargs.setdefault("mode", "tdmpc" if model.reward_is_differentiable else "dmpc")
 
@@ -299,9 +378,62 @@ class DVMPC(OffPolicyAlgorithm):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        self._check_transition(new_obs, reward, dones, infos)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         # SB3's off-policy loop does not track episode starts; the MPC needs them to drop its warm start.
         self._last_episode_starts = np.asarray(dones, dtype=bool).copy()
+
+    def _check_transition(
+        self, new_obs: np.ndarray | dict[str, np.ndarray], reward: np.ndarray, dones: np.ndarray, infos: list[dict[str, Any]]
+    ) -> None:
+        """Refuse a step whose observation or reward is not finite, before it reaches the buffer (and the loss, whose
+        non-finite value would otherwise be blamed on the learning rate); warn once about a positive reward that the
+        value's output cannot fit."""
+        n_envs = len(dones)
+        envs = list(range(n_envs))
+        parts = {
+            "reward": (np.asarray(reward, dtype=np.float64).reshape(n_envs, 1), envs),
+            "next observation": (np.asarray(new_obs, dtype=np.float64).reshape(n_envs, -1), envs),
+        }
+        for i, done in enumerate(dones):
+            if done and infos[i].get("terminal_observation") is not None:
+                parts["terminal observation"] = (np.asarray(infos[i]["terminal_observation"], dtype=np.float64)[None], [i])
+        for what, (values, rows) in parts.items():
+            bad = ~np.isfinite(values)
+            if bad.any():
+                raise ValueError(
+                    f"The env produced {_count(bad)} (NaN or inf) in its {what} at env step {self.num_timesteps} "
+                    f"({_entries(values, rows)}). DVMPC stores what env.step() returns and cannot learn from such values; "
+                    "make the env's observations and rewards finite."
+                )
+        self._warn_positive_reward(parts["reward"][0], "stored")
+
+    def _check_batch(self, data: ReplayBufferSamples) -> None:
+        """Refuse a replay batch with non-finite observations or rewards before any loss is computed: they came from
+        the env (or from whatever filled the buffer), not from the critic's settings."""
+        parts = {"observation": data.observations, "next observation": data.next_observations, "reward": data.rewards}
+        for what, values in parts.items():
+            bad = ~th.isfinite(values)
+            if bad.any():
+                raise ValueError(
+                    f"The replay batch of update {self._n_updates} holds {_count(bad)} (NaN or inf) in "
+                    f"its {what}s (of {values.numel()}): the env produced them (the buffer holds what env.step() "
+                    "returned), not the learning rate, beta or gamma; make the env's observations and rewards finite."
+                )
+        self._warn_positive_reward(data.rewards.detach().cpu().numpy(), "sampled")
+
+    def _warn_positive_reward(self, rewards: np.ndarray, how: str) -> None:
+        # Once per model: the first positive reward says what is wrong; more of them say nothing new.
+        if self._warned_positive_reward or self.policy.value_output != "nonpositive" or not np.any(rewards > 0):
+            return
+        self._warned_positive_reward = True
+        warnings.warn(
+            f"DVMPC {how} the reward {float(np.max(rewards)):g} > 0, but the value's output is 'nonpositive' (V <= 0, "
+            "made for rewards <= 0), so returns above 0 are fitted wrong. Pass policy_kwargs={'value_output': 'linear'} "
+            "for rewards of either sign, or shift the env's rewards to <= 0.",
+            UserWarning,
+            stacklevel=3,
+        )
 
     def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
         super()._update_info_buffer(infos, dones)
@@ -339,6 +471,7 @@ class DVMPC(OffPolicyAlgorithm):
             self.logger.record("mpc/solve_ms", stats["solve_ms"])
             self.logger.record("mpc/sqp_iterations", stats["sqp_iterations"])
         self.logger.record("mpc/failures", int(self.policy.solver.n_failures))
+        self.logger.record("mpc/obs_out_of_bounds", self.policy.n_out_of_bounds)
         self.policy.reset_mpc_stats()
         if len(self._tracking_rmse_buffer) > 0:
             self.logger.record("rollout/tracking_rmse", safe_mean(list(self._tracking_rmse_buffer)))
@@ -420,11 +553,13 @@ class DVMPC(OffPolicyAlgorithm):
         for _ in range(gradient_steps):
             self._n_updates += 1
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            self._check_batch(data)
             parts = self.critic_loss(data)
             if not th.isfinite(parts["loss"]):
                 raise FloatingPointError(
-                    f"The critic loss became non-finite at update {self._n_updates} (mse={parts['mse'].item()}, "
-                    f"grad_penalty={parts['grad_penalty'].item()}); the MPC keeps its last finite weights. " + _DIVERGENCE_HINT
+                    f"The critic loss became non-finite at update {self._n_updates} on a finite batch (mse="
+                    f"{parts['mse'].item()}, grad_penalty={parts['grad_penalty'].item()}); the MPC keeps its last finite "
+                    "weights. " + _DIVERGENCE_HINT
                 )
             self.policy.optimizer.zero_grad()
             parts["loss"].backward()
@@ -518,6 +653,36 @@ class DVMPC(OffPolicyAlgorithm):
         finally:
             th.set_num_threads(threads)
 
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfDVMPC],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        prediction_model: str = "check",
+        **kwargs: Any,
+    ) -> SelfDVMPC:
+        """SB3's ``load``, which also checks that ``env`` is the task the model was trained on.
+
+        SB3 checks the env's spaces; the dense and the sparse variant of a task have the same spaces, but not the same
+        prediction model (the MPC's reward). So the env's ``prediction_model()`` is compared with the saved one too.
+
+        :param prediction_model: what to do when they differ: ``"check"`` (the default) raises ``ValueError`` naming
+            both; ``"saved"`` keeps the saved model (it plans as it was trained, e.g. a deliberate model mismatch);
+            ``"env"`` plans with the env's from now on, keeping the critic's weights (a mode that needs the reward in
+            the cost becomes ``"dmpc"`` if the env's reward is not differentiable, with a warning)
+        :param kwargs: see SB3's ``BaseAlgorithm.load``
+        """
+        if prediction_model not in LOAD_PREDICTION_MODELS:
+            raise ValueError(f"DVMPC.load prediction_model={prediction_model!r}; allowed: {LOAD_PREDICTION_MODELS}.")
+        return super().load(
+            path, env=env, device=device, custom_objects=custom_objects, print_system_info=print_system_info,
+            force_reset=force_reset, _load_prediction_model=prediction_model, **kwargs,
+        )  # fmt: skip
+
     def save(
         self,
         path: str | pathlib.Path | io.BufferedIOBase,
@@ -535,8 +700,10 @@ class DVMPC(OffPolicyAlgorithm):
         # The aliases are saved in the policy's state dict; episode accumulators belong to the running envs, which are
         # not saved either, nor is the gate's env (the gate itself pickles without its env and evaluator), nor the
         # planner's recent states (like the replay buffer, they refill as the loaded model acts).
-        return [*super()._excluded_save_params(), "critic", "critic_target", "_ep_sq_error", "_ep_steps", "gate_env",
-                "plan_states"]
+        return [
+            *super()._excluded_save_params(), "critic", "critic_target", "_ep_sq_error", "_ep_steps", "gate_env",
+            "_warned_positive_reward", "plan_states",
+        ]  # fmt: skip
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         # The policy's state dict holds the critic and its target; the MPC is rebuilt from policy_kwargs.

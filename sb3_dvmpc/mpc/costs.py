@@ -8,26 +8,32 @@ fixed; the terminal stage has no input and passes zeros):
 * ``naive``: stage ``R(x_k)``; terminal ``R(x_N)`` (the reward as stage and terminal cost);
 * ``expert``: stage ``e_k^T Q e_k + u_k^T R u_k`` with ``e = model.tracking_error``; terminal ``e_N^T Q_N e_N``;
 * ``tdmpc``: stage ``R(x_k)``; terminal ``R(x_N) - gamma^N V(x_N)`` (paper eq. 3);
-* ``dmpc``: stage ``-gamma^k dt dV/dt (x_k, u_k) + w_r R(x_k)``; terminal ``w_r R(x_N) - gamma^N V(x_N)``
-  (paper eq. 5);
+* ``dmpc``: stage ``-gamma^k (value gained over step k) + w_r R(x_k)``; terminal ``w_r R(x_N) - gamma^N V(x_N)``
+  (paper eq. 5, ``w_r`` = ``reward_weight``).
 
-plus ``input_weight * |u_k|^2`` on every stage (``w_r`` = ``reward_weight``).
-``V(x, ref) = V_theta(model.value_input(x, ref))``; ``dV/dt`` is its
-Lie derivative along the nominal dynamics **and** the reference's motion,
-``dV/dt = dV/dx . f(x, u) + dV/dref . (ref_{k+1} - ref_k) / dt``, since the value depends on the state through its
-error w.r.t. a moving reference.
+plus ``input_weight * |u_k|^2`` on every stage. ``V(x, ref) = V_theta(model.value_input(x, ref))``.
+
+DMPC's value gain has two forms (``MpcSettings.value_stage``):
+
+* ``"difference"`` (the default): the exact gain ``V(x_{k+1}) - V(x_k)`` along the discrete model. Summed over the
+  horizon it telescopes into value terms on the nodes, ``-omega_k V(x_k)`` (:meth:`CostBuilder.node_value_weights`),
+  so every node is a value term like TDMPC's terminal one;
+* ``"lie"`` (the paper's): ``dt dV/dt (x_k, u_k)``, the Lie derivative along the nominal dynamics **and** the
+  reference's motion, ``dV/dt = dV/dx . f(x, u) + dV/dref . (ref_{k+1} - ref_k) / dt``, since the value depends on the
+  state through its error w.r.t. a moving reference.
 
 Curvature (the QP's Hessian, PSD by construction; the SQP adds ``mu * I``):
 
 * least-squares terms ``|rho|^2`` (the expert cost, the input regulariser, and the reward when the model offers
   ``reward_residuals`` with ``reward = -|rho|^2``): Gauss-Newton ``2 J^T J``;
-* the terminal value term ``c = -gamma^N V``: ``g g^T`` (``"outer_product"``) or ``g g^T / (2 max(c, eps))``
+* the value's node terms ``c = -omega V`` (the terminal one, and the difference stages'), by
+  ``MpcSettings.value_curvature``: for the default concave value (``"auto"`` resolves to ``"hessian"``) the value's
+  exact input Hessian through a generalised Gauss-Newton, ``omega J_s^T (-d^2V/ds^2) J_s``, taken at the last node and
+  reused at the interior ones; otherwise ``g g^T`` (``"outer_product"``) or ``g g^T / (2 max(c, eps))``
   (``"gauss_newton"``, the Gauss-Newton form of ``c = (sqrt(c))^2``), ``g = grad c``;
-* the dmpc stage value terms and any reward without residuals: the outer product ``g g^T`` of their gradient, or for a
-  nonnegative cost term its Gauss-Newton form as above.
-
-The exact Hessian is not used: the stage value term's Hessian needs third derivatives of the network, which the paper
-found numerically unstable.
+* the Lie stage terms and any reward without residuals: the outer product ``g g^T`` of their gradient, or for a
+  nonnegative cost term its Gauss-Newton form as above. The Lie term's exact Hessian would need third derivatives of
+  the network, which the paper found numerically unstable.
 """
 
 from __future__ import annotations

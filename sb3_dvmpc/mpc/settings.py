@@ -40,8 +40,8 @@ class MpcSettings:
 
     mode: str = "tdmpc"
     """Objective, one of ``MODES``: ``naive`` (reward as stage and terminal cost), ``expert`` (the model's hand-tuned
-    diagonal quadratic cost), ``tdmpc`` (reward stage cost + terminal value, paper eq. 3), ``dmpc`` (Lie-derivative
-    value stage cost + terminal value, paper eq. 5)."""
+    diagonal quadratic cost), ``tdmpc`` (reward stage cost + terminal value, paper eq. 3), ``dmpc`` (the value's gain
+    over each step as stage cost + terminal value, paper eq. 5; see ``value_stage``)."""
     horizon: int = 20
     """Number of shooting intervals N, 1 <= N <= the model's ``max_horizon``."""
     qp_solver: str = "hpipm"

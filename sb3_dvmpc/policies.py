@@ -25,6 +25,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_dvmpc.mpc.goal import derive_value_goal
 from sb3_dvmpc.mpc.interface import PredictionModel, check_prediction_model
+from sb3_dvmpc.mpc.lqr import lqr_envelope
 from sb3_dvmpc.mpc.result import MpcResult
 from sb3_dvmpc.mpc.settings import MpcSettings
 from sb3_dvmpc.mpc.sqp import MpcSolver
@@ -39,7 +40,7 @@ the data, the value carries what lies beyond the horizon, and five steps cost a 
 
 _POLICY_KEYWORDS: tuple[str, ...] = (
     "mode", "net_arch", "activation", "value_output", "value_output_scale", "value_input_scale", "value_input_offset",
-    "value_goal_peak", "value_architecture", "value_envelope", "optimizer_class", "optimizer_kwargs",
+    "value_goal_peak", "value_architecture", "value_envelope", "value_lqr_weight", "optimizer_class", "optimizer_kwargs",
 )  # fmt: skip
 
 
@@ -129,6 +130,18 @@ def _derived_goal(model: PredictionModel, scale: tuple[float, ...] | None) -> tu
     return goal
 
 
+def _checked_lqr_weight(weight: Any, goal: tuple[float, ...] | None) -> float:
+    """``value_lqr_weight`` as a float, if it is a finite number >= 0 and (when > 0) the value has a goal."""
+    if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not (np.isfinite(weight) and weight >= 0):
+        raise ValueError(f"MpcPolicy value_lqr_weight={weight!r} is invalid: a finite number >= 0 (0: no LQR prior).")
+    if weight > 0 and goal is None:
+        raise ValueError(
+            f"MpcPolicy value_lqr_weight={weight!r} needs the value's goal (the model's value_input_goal, one derived from "
+            "its reward, or value_input_offset): the LQR prior is the cost-to-go at the goal."
+        )
+    return float(weight)
+
+
 class MpcPolicy(BasePolicy):
     """An MPC actor with a learned value critic (the paper's TDMPC/DMPC actor, or the Naive/Expert baselines).
 
@@ -168,6 +181,11 @@ class MpcPolicy(BasePolicy):
         bounded maximiser; 0 switches it off. It is also the untrained value's shape: a quadratic in the scaled value
         input around the goal, already a usable cost for a short-horizon MPC (README, "Does it learn?", the untrained
         control)
+    :param value_lqr_weight: Weight ``beta >= 0`` of the LQR prior in the envelope (:mod:`sb3_dvmpc.mpc.lqr`): the
+        discounted LQR cost-to-go of the model linearised at the goal, ``beta delta^T P delta``, added to the envelope
+        as a full matrix, so that the untrained value has the goal's couplings (the cart-pole's "cart under the pole"),
+        which a short plan needs to keep an unstable goal. It needs a goal that is a model equilibrium and a
+        differentiable reward; 0 (the default) switches it off.
     :param optimizer_class: The critic's optimizer (the weight decay is an explicit loss term, see ``DVMPC``)
     :param optimizer_kwargs: Extra keyword arguments of the optimizer, excluding the learning rate
     :param mpc_kwargs: Fields of :class:`~sb3_dvmpc.mpc.settings.MpcSettings` (``horizon``, ``qp_solver``,
@@ -192,6 +210,7 @@ class MpcPolicy(BasePolicy):
         value_goal_peak: bool | None = None,
         value_architecture: str = "icnn",
         value_envelope: float = 0.7,
+        value_lqr_weight: float = 0.0,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         **mpc_kwargs: Any,
@@ -226,6 +245,7 @@ class MpcPolicy(BasePolicy):
         if value_goal_peak is None:
             value_goal_peak = value_architecture == "icnn" and (named or self.value_input_offset is not None)
         self.value_goal_peak = bool(value_goal_peak)
+        self.value_lqr_weight = _checked_lqr_weight(value_lqr_weight, self.value_input_offset)
         self.value_spec = self._value_spec()
         self.value_net = ValueNet(self.value_spec)
         self.value_target = ValueNet(self.value_spec)
@@ -259,7 +279,17 @@ class MpcPolicy(BasePolicy):
             output_scale=self.value_output_scale,
             architecture=self.value_architecture,
             envelope=self.value_envelope,
+            envelope_matrix=self._lqr_envelope(),
         )
+
+    def _lqr_envelope(self) -> np.ndarray | None:
+        """The LQR prior's envelope matrix (:mod:`sb3_dvmpc.mpc.lqr`), or ``None`` when ``value_lqr_weight`` is 0."""
+        if self.value_lqr_weight == 0:
+            return None
+        m = self.prediction_model
+        scale = np.ones(m.n_value) if self.value_input_scale is None else np.asarray(self.value_input_scale)
+        return lqr_envelope(m, np.asarray(self.value_input_offset), scale, self.settings.gamma, self.value_lqr_weight,
+                            self.settings.input_weight)  # fmt: skip
 
     # ------------------------------------------------------------------ actor mode and weights
     @property

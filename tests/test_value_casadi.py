@@ -31,13 +31,18 @@ SPECS = [
     ValueSpec(3, (8, 8, 8), "softplus", "linear", None, 1.0, "icnn", 0.0, (0.25, 0.0, -0.5), True),
     ValueSpec(3, (8, 8, 8), "softplus", "linear", output_scale=0.5, architecture="icnn", envelope=0.3),
     ValueSpec(4, (), "softplus", "linear", architecture="icnn"),
+    # A full envelope matrix (couplings, as the LQR prior gives): a random PSD one of rank 3 on 5 inputs.
+    ValueSpec(5, (16, 16), "softplus", "nonpositive", (0.5, 0.5, 1.0, 0.5, 1.0), 2.0, "icnn", 0.3, (0, 1, 0, 0, 0), True,
+              envelope_matrix=(lambda a: a @ a.T)(np.random.default_rng(3).normal(size=(5, 3)))),
+    ValueSpec(3, (8,), "tanh", "linear", envelope=0.0, envelope_matrix=((2.0, 0.5, 0.0), (0.5, 1.0, 0.0), (0.0, 0.0, 0.0))),
 ]
 CONCAVE = [s for s in SPECS if s.architecture == "icnn"]
 
 
 def _name(spec: ValueSpec) -> str:
     peak = "-peak" if spec.goal_peak else ""
-    return f"{spec.architecture}-{spec.net_arch}-{spec.activation}-{spec.output}-env{spec.envelope}{peak}"
+    matrix = "-matrix" if spec.envelope_matrix is not None else ""
+    return f"{spec.architecture}-{spec.net_arch}-{spec.activation}-{spec.output}-env{spec.envelope}{peak}{matrix}"
 
 
 def _random_net(spec: ValueSpec, seed: int) -> ValueNet:
@@ -235,3 +240,18 @@ def test_goal_peak_puts_the_global_maximum_at_the_offset(spec: ValueSpec) -> Non
 def test_goal_peak_needs_an_input_convex_net() -> None:
     with pytest.raises(ValueError, match="goal_peak=True needs architecture='icnn'"):
         ValueSpec(5, goal_peak=True)
+
+
+def test_envelope_matrix_adds_to_the_diagonal_envelope_and_is_validated() -> None:
+    plain = ValueSpec(4, (8,), "softplus", "nonpositive", architecture="icnn", envelope=0.7)
+    zero = ValueSpec(4, (8,), "softplus", "nonpositive", architecture="icnn", envelope=0.7, envelope_matrix=np.zeros((4, 4)))
+    diag = ValueSpec(4, (8,), "softplus", "nonpositive", architecture="icnn", envelope=0.0, envelope_matrix=0.7 * np.eye(4))
+    nets = [_random_net(spec, 5) for spec in (plain, zero, diag)]
+    s = torch.randn(7, 4, dtype=torch.float64)
+    with torch.no_grad():
+        values = [net(s) for net in nets]
+    torch.testing.assert_close(values[1], values[0])  # M = 0 is the diagonal envelope
+    torch.testing.assert_close(values[2], values[0])  # kappa I given as M is the same envelope
+    for bad in (np.ones((4, 3)), np.array([[1.0, 2.0], [0.0, 1.0]]), -np.eye(4), np.full((4, 4), np.nan)):
+        with pytest.raises(ValueError, match="envelope_matrix must be a finite symmetric PSD"):
+            ValueSpec(4, envelope_matrix=bad)

@@ -47,6 +47,7 @@ import os
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -91,6 +92,10 @@ class ValueSpec:
     goal_peak: bool = False
     """``"icnn"`` only: put the value's global maximum at the input offset (the task's goal) by construction, with
     ``z`` replaced by its Bregman divergence from the offset plus the output bias (see the module docstring)."""
+    envelope_matrix: tuple[tuple[float, ...], ...] | None = None
+    """An extra fixed curvature ``M`` (symmetric PSD, ``(n_in, n_in)``, in the scaled input) of the envelope, which
+    becomes ``q = 1/2 s~^T (kappa I + M) s~``: the couplings a diagonal envelope cannot give, such as an LQR cost-to-go
+    at the goal (:mod:`sb3_dvmpc.mpc.lqr`). ``None``: none."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_in, (int, np.integer)) and self.n_in >= 1):
@@ -132,6 +137,8 @@ class ValueSpec:
         if not (isinstance(self.envelope, (int, float)) and math.isfinite(self.envelope) and self.envelope >= 0):
             raise ValueError(f"ValueSpec.envelope={self.envelope!r} must be a finite number >= 0.")
         object.__setattr__(self, "envelope", float(self.envelope))
+        if self.envelope_matrix is not None:
+            object.__setattr__(self, "envelope_matrix", _checked_matrix(self.envelope_matrix, self.n_in))
 
     @property
     def scale(self) -> np.ndarray:
@@ -159,6 +166,14 @@ class ValueSpec:
         return sum(i * o + o + (o * self.n_in if self.has_passthrough(k) else 0) for k, (i, o) in enumerate(self.layer_sizes))
 
     @property
+    def envelope_curvature(self) -> np.ndarray | None:
+        """The envelope's whole curvature ``kappa I + M`` ``(n_in, n_in)`` when ``envelope_matrix`` is set, else
+        ``None`` (then the envelope is ``kappa / 2 |s~|^2``, computed as such)."""
+        if self.envelope_matrix is None:
+            return None
+        return self.envelope * np.eye(self.n_in) + np.asarray(self.envelope_matrix, dtype=float)
+
+    @property
     def concave(self) -> bool:
         """True if ``V`` is concave in its input for any weights (``"icnn"``, either output)."""
         return self.architecture == "icnn"
@@ -167,6 +182,15 @@ class ValueSpec:
     def sign(self) -> float:
         """``+1`` if ``V`` falls as ``z`` falls (``"mlp"``, ``"linear"``), else ``-1`` (``V`` falls as ``z`` rises)."""
         return 1.0 if (self.architecture == "mlp" and self.output == "linear") else -1.0
+
+
+def _checked_matrix(matrix: Any, n: int) -> tuple[tuple[float, ...], ...]:
+    """``matrix`` as nested float tuples, if it is a finite symmetric PSD ``(n, n)`` matrix; else ``ValueError``."""
+    m = np.asarray(matrix, dtype=float)
+    ok = m.shape == (n, n) and np.all(np.isfinite(m)) and np.allclose(m, m.T, atol=1e-9 * (1 + np.abs(m).max()))
+    if not ok or np.linalg.eigvalsh((m + m.T) / 2).min() < -1e-9 * (1 + np.abs(m).max()):
+        raise ValueError(f"ValueSpec.envelope_matrix must be a finite symmetric PSD ({n}, {n}) matrix, got {matrix!r}.")
+    return tuple(tuple(float(v) for v in row) for row in (m + m.T) / 2)
 
 
 def _inverse_softplus(y: torch.Tensor) -> torch.Tensor:
@@ -227,7 +251,11 @@ class ValueNet(nn.Module):
             # z(x) - z(0) - dz/dx(0) x + b_out: convex, its minimum b_out at x = 0 (the offset).
             z0, g0 = self._at_offset()
             z = z - z0 - torch.sum(x * g0, dim=-1) + self.layers()[-1][1].squeeze(-1)
-        if spec.envelope > 0:
+        curvature = spec.envelope_curvature
+        if curvature is not None:
+            k = torch.as_tensor(curvature, dtype=x.dtype, device=x.device)
+            z = z - spec.sign * 0.5 * torch.sum((x @ k) * x, dim=-1)
+        elif spec.envelope > 0:
             z = z - spec.sign * 0.5 * spec.envelope * torch.sum(x * x, dim=-1)
         return z
 
@@ -360,7 +388,9 @@ def casadi_value_expr(spec: ValueSpec, s: ca.SX | ca.MX, theta: ca.SX | ca.MX) -
             h = a
     if spec.goal_peak:
         h, _ = _goal_peak(spec, layers, h, None, x)
-    if spec.envelope > 0:
+    if spec.envelope_curvature is not None:
+        h = h - spec.sign * 0.5 * ca.sum1(x * ca.mtimes(ca.DM(spec.envelope_curvature), x))
+    elif spec.envelope > 0:
         h = h - spec.sign * 0.5 * spec.envelope * ca.sum1(x * x)
     return _output(spec, h)
 
@@ -461,7 +491,14 @@ def casadi_value_oracle(
     grad_y, grad_y_dot = _backward(spec, layers, d1s, curv_dots if hvp else None, m, _dense_mtimes)
     if spec.goal_peak:  # an affine change: the Hessian terms are unchanged
         y, grad_y = _goal_peak(spec, layers, y, grad_y, x, _dense_mtimes)
-    if kappa > 0:
+    curvature = spec.envelope_curvature
+    if curvature is not None:
+        k = ca.DM(curvature)
+        kx = ca.mtimes(k, x)
+        y = y - spec.sign * 0.5 * ca.sum1(x * kx)
+        grad_y = grad_y - spec.sign * kx
+        grad_y_dot = grad_y_dot - spec.sign * ca.mtimes(k, x_dot) if hvp else None
+    elif kappa > 0:
         y = y - spec.sign * 0.5 * kappa * ca.sum1(x * x)
         grad_y = grad_y - spec.sign * kappa * x
         grad_y_dot = grad_y_dot - spec.sign * kappa * x_dot if hvp else None
@@ -560,7 +597,14 @@ def casadi_value_hessian(spec: ValueSpec, s: ca.MX, theta: ca.MX) -> tuple[ca.MX
     grad_y = grad_y + delta  # the first layer's W_0^T delta_0 is w.r.t. the scaled input
     if spec.goal_peak:  # an affine change: the Hessian terms are unchanged
         y, grad_y = _goal_peak(spec, layers, y, grad_y, x, _dense_mtimes)
-    if kappa > 0:
+    curvature = spec.envelope_curvature
+    if curvature is not None:
+        k = ca.DM(curvature)
+        kx = ca.mtimes(k, x)
+        y = y - spec.sign * 0.5 * ca.sum1(x * kx)
+        grad_y = grad_y - spec.sign * kx
+        hess_y = hess_y - spec.sign * ca.repmat(k, 1, m)
+    elif kappa > 0:
         y = y - spec.sign * 0.5 * kappa * ca.sum1(x * x)
         grad_y = grad_y - spec.sign * kappa * x
         hess_y = hess_y - spec.sign * kappa * ca.repmat(ca.DM.eye(n), 1, m)

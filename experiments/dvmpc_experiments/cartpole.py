@@ -207,11 +207,16 @@ def write_json(path: Path, data: Any) -> None:
 
 
 def signature(learner: str, spec: dict[str, Any], env_kwargs: dict[str, Any], eval_seeds: tuple[int, ...]) -> dict:
-    """What a stored run must match to be reused: the learner, its budget, curve, env and evaluation starts, and the
-    config entry it was built from (so that a changed config reruns it)."""
+    """What a stored run must match to be reused: the learner, its budget, curve, env and evaluation starts, the
+    config entry it was built from (so that a changed config reruns it) and, for DVMPC, the prediction model it plans
+    with (so that a changed model default, such as its value input, reruns it too)."""
     entry = config_entry(spec["algo"], spec["env_id"])
     sig = {"learner": learner, "budget": spec["budget"], "every": spec["every"], "env_kwargs": env_kwargs,
            "eval_seeds": list(eval_seeds), "config_entry": entry}  # fmt: skip
+    if spec["algo"] == "dvmpc":
+        model = entry_hyperparams(spec["algo"], spec["env_id"], spec.get("overrides", {}), env_kwargs).get(
+            "policy_kwargs", {}).get("prediction_model") or gym.make(spec["env_id"], **env_kwargs).unwrapped.prediction_model()
+        sig["prediction_model"] = repr(model)
     return {**sig, "overrides": spec["overrides"]} if spec.get("overrides") else sig
 
 
@@ -511,13 +516,14 @@ def experiment(out: Path, quick: bool = False, seeds: int | None = None, workers
     :param quick: a smoke test: one seed, a few hundred steps, 2 evaluation starts
     :param seeds: seeds of every learner (default: 5 DVMPC, 3 SAC)
     :param workers: training processes
-    :param learners: keys of :func:`learner_specs` (default: all but ``sac_sparse``)
+    :param learners: keys of :func:`learner_specs` (default: all but ``sac_sparse``; ``[]`` with ``variants``: only
+        those)
     :param env_kwargs: arguments of every training and evaluation env (e.g. ``force_time_constant``)
     :param no_train: only the stored runs
     :param variants: extra learners, ``"NAME:BASE:JSON"`` (see :func:`add_variant`), trained besides ``learners``
     """
     env_kwargs = env_kwargs or {}
-    learners = learners or list(DEFAULT_LEARNERS)
+    learners = list(DEFAULT_LEARNERS) if learners is None else learners
     specs: dict[str, Any] = learner_specs(quick)
     learners = [*learners, *(add_variant(specs, v) for v in variants or [])]
     for name in specs:
@@ -561,7 +567,7 @@ def run(out: Path, cfg: Config) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m dvmpc_experiments.cartpole", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    parser.add_argument("--learners", nargs="+", default=list(DEFAULT_LEARNERS),
+    parser.add_argument("--learners", nargs="*", default=list(DEFAULT_LEARNERS),
                         choices=["dvmpc_dense", "dmpc_sparse", "sac_dense", "sac_sparse"])  # fmt: skip
     parser.add_argument("--variant", action="append", default=[], metavar="NAME:BASE:JSON",
                         help='an extra learner: BASE with hyperparameters replaced, e.g. '

@@ -31,7 +31,7 @@ def test_implements_the_protocol_and_pickles() -> None:
     model = CartPolePredictionModel()
     check_prediction_model(model)
     assert isinstance(model, PredictionModel)
-    assert (model.nx, model.nu, model.nr, model.n_value) == (4, 1, 0, 5)
+    assert (model.nx, model.nu, model.nr, model.n_value) == (4, 1, 0, 6)
     assert pickle.loads(pickle.dumps(model)) == model
     assert _env().unwrapped.prediction_model() == model
     assert _env(reward="sparse").unwrapped.prediction_model() == CartPolePredictionModel(reward="sparse")
@@ -73,9 +73,10 @@ def test_split_observation_and_value_input() -> None:
     np.testing.assert_allclose(x0, [s[0], s[1], math.atan2(math.sin(s[2]), math.cos(s[2])), s[3]], atol=1e-6)
     value_in = np.array(model.value_input(ca.DM(x0), ca.DM(0, 1))).ravel()
     np.testing.assert_allclose(value_in, model.value_input_from_obs(obs), atol=1e-6)
-    np.testing.assert_array_equal(model.value_input_from_obs(torch.as_tensor(obs[None])).numpy()[0], obs[:5])
-    assert model.value_input_goal == (0.0, 1.0, 0.0, 0.0, 0.0)
-    np.testing.assert_array_equal(mirror_obs(np.array([*model.value_input_goal, 0.0, 0.0]))[:5], model.value_input_goal)
+    np.testing.assert_array_equal(model.value_input_from_obs(torch.as_tensor(obs[None])).numpy()[0, :5], obs[:5])
+    assert model.value_input_goal == (0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+    goal_obs = np.array([*model.value_input_goal[:5], 0.0, 0.0])
+    np.testing.assert_array_equal(model.value_input_from_obs(mirror_obs(goal_obs)), model.value_input_goal)
     with pytest.raises(ValueError, match="1..200"):
         model.split_observation(obs, 201)
     with pytest.raises(ValueError, match="shape"):
@@ -83,9 +84,9 @@ def test_split_observation_and_value_input() -> None:
 
 
 def test_the_energy_value_input() -> None:
-    model = CartPolePredictionModel(value_energy=True)
+    model = CartPolePredictionModel()
     assert model.n_value == 6 and model.value_input_goal == (0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
-    assert model != CartPolePredictionModel() and pickle.loads(pickle.dumps(model)) == model
+    assert model != CartPolePredictionModel(value_energy=False) and pickle.loads(pickle.dumps(model)) == model
     c = 2 * 0.5 / (3 * 9.81)  # 2 l / (3 g) of the default pole
     obs = np.array([[0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # upright rest: e = 0
                     [0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # hanging still: e = -2

@@ -59,7 +59,7 @@ def test_the_lqr_prior_is_refused_where_it_has_no_meaning() -> None:
     sparse = CartPolePredictionModel(reward="sparse", value_energy=True)
     with pytest.raises(ValueError, match="not differentiable"):
         lqr_envelope(sparse, np.array(sparse.value_input_goal), np.array(sparse.value_input_scale), 0.99, 0.2)
-    dense = CartPolePredictionModel()
+    dense = CartPolePredictionModel(value_energy=False)
     with pytest.raises(ValueError, match="no equilibrium"):  # the pole held still at 90 degrees is no equilibrium
         goal_equilibrium(dense, np.array([0.0, 0.0, 1.0, 0.0, 0.0]), np.ones(5))
     env = gym.make("cartpole_envs:CartPole/SwingUp-v0")

@@ -47,7 +47,7 @@ def test_the_warm_start_is_kept_within_its_tolerance_only() -> None:
 
 @pytest.mark.parametrize("floor", [0.05, 0.5])
 def test_the_gauss_newton_value_curvature_is_floored(floor: float) -> None:
-    model = CartPolePredictionModel()
+    model = CartPolePredictionModel(value_energy=False)  # five value inputs
     settings = MpcSettings(mode="tdmpc", horizon=5, value_curvature="gauss_newton", value_curvature_floor=floor)
     spec = ValueSpec(model.n_value, (4,))
     fn = CostBuilder(model, settings, spec).value_terminal_function()

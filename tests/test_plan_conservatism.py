@@ -46,7 +46,8 @@ def test_the_planned_first_state_is_where_the_matched_plant_goes() -> None:
         (s_plan,) = model.policy.planned_value_inputs(obs[None])
         assert s_plan.shape == (6, model.policy.prediction_model.n_value)
         obs, *_ = env.step(action[0])
-        np.testing.assert_allclose(s_plan[0], model.policy.value_input(obs), atol=1e-4)
+        # Up to the RTI plan's shooting gap (one SQP iteration leaves x_1 slightly off F(x_0, u_0)).
+        np.testing.assert_allclose(s_plan[0], model.policy.value_input(obs), atol=2e-3)
 
 
 def test_the_loss_term_is_alpha_times_the_return_spread_times_the_plan_gap() -> None:
@@ -55,8 +56,8 @@ def test_the_loss_term_is_alpha_times_the_return_spread_times_the_plan_gap() -> 
     model = DVMPC("MpcPolicy", env, plan_conservatism=0.5, **kwargs)
     model.learn(20)
     assert len(model.plan_states) == 20  # one row per control step
-    s_star = np.array([[0.3, -0.5, 0.2, 1.0, -2.0]], dtype=np.float32)
-    model.plan_states = PlanStateBuffer(4, 5)
+    s_star = np.array([[0.3, -0.5, 0.2, 1.0, -2.0, -1.3]], dtype=np.float32)
+    model.plan_states = PlanStateBuffer(4, 6)
     model.plan_states.add(s_star)
     data = model.replay_buffer.sample(8)
     with th.random.fork_rng(devices=[]):
@@ -77,8 +78,8 @@ def test_the_term_lowers_the_value_at_plan_states_relative_to_the_data(tmp_path)
     env = gym.make(CARTPOLE)
     kwargs = dict(learning_starts=10_000, batch_size=16, n_steps=3, seed=1, policy_kwargs={"net_arch": [8, 8]})
     model = DVMPC("MpcPolicy", env, plan_conservatism=2.0, **kwargs).learn(100)  # data only: no update yet
-    s_star = np.array([[0.2, 0.9, 0.4, 2.0, 4.0]], dtype=np.float32)  # a swing the data (the first 100 steps) never saw
-    model.plan_states = PlanStateBuffer(1, 5)
+    s_star = np.array([[0.2, 0.9, 0.4, 2.0, 4.0, 0.44]], dtype=np.float32)  # a swing the data (100 steps) never saw
+    model.plan_states = PlanStateBuffer(1, 6)
     model.plan_states.add(s_star)
     start = {k: v.clone() for k, v in model.policy.state_dict().items()}
     values = {}

@@ -81,8 +81,9 @@ UGV/PathTrackingSparse-v0:
 
 # Cart-pole swing-up (cartpole_envs, dt = 0.05 s, 200-step episodes), the project's second robot. The UGV's settings,
 # re-timed: the same discount and n-step span per second (gamma 0.99 and n = 20 at 0.05 s are 0.98 and 10 at 0.1 s),
-# and a 2 s horizon (N = 40), long enough to plan the pumping, since a 5-step horizon cannot see past the first push and
-# the untrained value knows nothing of pumping. The warm-start tolerance is wider than the UGV's because a lagged
+# and a 0.25 s horizon (N = 5), the horizon benchmark's choice: the value's prior knows the swing-up (the pole's
+# energy in its input, cartpole_envs.prediction) and the catch (the LQR cost-to-go at the upright rest,
+# sb3_dvmpc.mpc.lqr), so a plan needs to see past neither. The warm-start tolerance is wider than the UGV's because a lagged
 # actuator moves the pole's rate off the nominal prediction, which would otherwise cold-start from a zero-force guess.
 # The measured swing-up rates are in the README (A second robot).
 CartPole/SwingUp-v0:
@@ -102,14 +103,15 @@ CartPole/SwingUp-v0:
   policy_kwargs: |
     dict(
         mode="tdmpc",          # actor: reward stage cost + value as terminal cost (TDMPC)
-        horizon=40,            # MPC horizon N in steps of dt = 0.05 s (2 s): long enough to plan the pumping
+        horizon=5,             # MPC horizon N in steps of dt = 0.05 s (0.25 s): the value carries the swing-up and the catch
         qp_solver="hpipm",     # CasADi conic plugin for the SQP's QPs
         sqp_iterations=1,      # SQP iterations per control step; 1 is the real-time iteration
         mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian
         warm_start_tolerance=1.0,   # max-norm gap (m, rad, m/s, rad/s) up to which the shifted plan is reused
         net_arch=[64, 64],     # hidden layers of the value network
-        value_architecture="icnn",  # input-convex: V concave in its input, its maximum at the upright rest
+        value_architecture="icnn",  # input-convex: V concave in its input (with the pole's energy), its maximum at the upright rest
         value_envelope=1.0,    # fixed quadratic envelope: V falls off the data
+        value_lqr_weight=0.3,  # the LQR cost-to-go at the upright rest in the envelope: the catch a short plan needs
         value_curvature="auto",     # the value's exact (concave) Hessian in the QP
         value_stage="difference",   # DMPC's stage term (unused in tdmpc)
     )

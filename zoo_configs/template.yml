@@ -35,6 +35,7 @@ MyRobot/Task-v0:
         net_arch=[64, 64],     # hidden layers of the value network (an int, a list, or dict(vf=[...]))
         value_architecture="icnn",  # input-convex: V concave in its input ("mlp": the paper's network)
         value_envelope=0.7,    # fixed quadratic envelope: V falls off the data (stronger for a sparse reward, e.g. 1.0)
+        value_lqr_weight=0.0,  # > 0: the LQR cost-to-go at an unstable goal in the envelope (dense reward; the cart-pole's 0.3)
         value_curvature="auto",     # the value's exact (concave) Hessian in the QP
         value_stage="difference",   # DMPC's stage term: the exact value gain of a step ("lie": the paper's)
     )

@@ -75,8 +75,8 @@ class CartPolePredictionModel:
 
     :param params: the robot's physical parameters (the env's)
     :param reward: ``"dense"`` (differentiable, a sum of squares) or ``"sparse"`` (0 in the upright target, else -1)
-    :param value_energy: append the pole's energy error to the value input (see the module docstring); ``False`` is
-        the five-entry input of the design before
+    :param value_energy: append the pole's energy error to the value input (the default; see the module docstring);
+        ``False`` is the five-entry input of the design before
     """
 
     nx: int = NX
@@ -84,7 +84,7 @@ class CartPolePredictionModel:
     nr: int = 0
     max_horizon: int = MAX_HORIZON
 
-    def __init__(self, params: CartPoleParams | None = None, reward: str = "dense", value_energy: bool = False) -> None:
+    def __init__(self, params: CartPoleParams | None = None, reward: str = "dense", value_energy: bool = True) -> None:
         if reward not in REWARD_TYPES:
             raise ValueError(f"reward={reward!r} is not allowed; allowed: {REWARD_TYPES}.")
         if params is not None and not isinstance(params, CartPoleParams):

@@ -7,7 +7,9 @@ the robot can *stay* in with the highest reward, the optimal steady state of eco
 ``max_(x, u) r(x, u, ref)``  subject to  ``s(F(x, u)) = s(x)`` and the model's bounds,
 
 with ``s`` the value input, ``F`` the model's one-period map and ``ref`` a reference at rest at the origin (zeros: the
-value input of a tracking task is an error, so a moving reference changes nothing in error coordinates). Where the
+value input of a tracking task is an error, so a moving reference changes nothing in error coordinates). A value
+input with more entries than ``(x, u)`` has (one derived from the others) would over-determine that constraint;
+such a model's steady state is its equilibrium ``F(x, u) = x`` instead. Where the
 reward leaves a choice (the UGV's reward does not weigh the heading), a second solve takes the smallest scaled input
 ``|s / scale|`` with the same reward. Both are solved by CasADi's ipopt, the first from several starts, keeping the
 best; a reward that is not differentiable (a sparse one) gives ipopt no gradient, so none is derived there.
@@ -33,7 +35,10 @@ def _problems(model: PredictionModel, scale: np.ndarray) -> tuple[ca.Function, c
     x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)
     ref = ca.DM.zeros(model.nr)
     s = model.value_input(x, ref)
-    steady = model.value_input(model.discrete_dynamics()(x, u), ref) - s
+    x_next = model.discrete_dynamics()(x, u)
+    # More value inputs than unknowns (a value input with a derived entry, such as the cart-pole's energy) would
+    # over-determine "the value input stays put"; the model's own equilibrium says the same there, in nx equations.
+    steady = model.value_input(x_next, ref) - s if model.n_value <= model.nx + model.nu else x_next - x
     reward, z = model.reward(x, u, ref), ca.vertcat(x, u)
     best = ca.nlpsol("steady_goal", "ipopt", {"x": z, "f": -reward, "g": steady}, _OPTS)
     tie = ca.nlpsol("steady_goal_tie", "ipopt", {"x": z, "f": ca.sumsqr(s / ca.DM(scale)), "g": ca.vertcat(steady, reward)},
@@ -66,7 +71,7 @@ def derive_value_goal(model: PredictionModel, scale: np.ndarray | None = None, n
     if best is None:
         return None
     # Where the reward leaves a choice (the UGV's heading), the smallest scaled input with the same reward.
-    n_s, r_min = model.n_value, -best[0] - REWARD_SLACK * (1 + abs(best[0]))
+    n_s, r_min = tie.size1_in("lbg") - 1, -best[0] - REWARD_SLACK * (1 + abs(best[0]))  # the steady equations, then the reward
     sol = tie(x0=best[1], lbx=lb, ubx=ub, lbg=np.r_[np.zeros(n_s), r_min], ubg=np.r_[np.zeros(n_s), np.inf])
     z = np.array(sol["x"]).ravel() if tie.stats()["success"] else best[1]
     return tuple(float(v) for v in np.array(value_input(z[: model.nx])).ravel())

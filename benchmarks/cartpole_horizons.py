@@ -4,7 +4,9 @@ Two tables, written to ``benchmarks/results/cartpole_horizons.json`` (and ``.md`
 
 * **Untrained** (no training): success on the 10 hanging evaluation starts of the cart-pole experiment for Naive,
   Expert, and the untrained TDMPC and DMPC (the zoo entries' value before any data) at N = 5, 10, 20, 40 (0.25 to
-  2 s). Success is the same measure for both rewards (``cartpole_envs.success.held_upright``).
+  2 s), with today's value prior (the pole's energy in the value input, the LQR cost-to-go in the dense entry's
+  envelope) and with the five-entry value before it. Success is the same measure for both rewards
+  (``cartpole_envs.success.held_upright``).
 * **Learning** (from the cart-pole experiment's stored runs, 5 seeds each): dense TDMPC (10k steps) and sparse DMPC
   (40k) at each N, each plain and gated (``gate_every=2000, gate_episodes=3``): the final success pooled and per
   seed, each seed's lowest success after 5k steps and its worst drop below its best earlier point after 5k, and the
@@ -17,8 +19,9 @@ Examples::
     python benchmarks/cartpole_horizons.py --runs DIR             # runs of a `python -m dvmpc_experiments.cartpole --out` DIR
 
 The runs are those of ``python -m dvmpc_experiments.cartpole --learners ... --variant NAME:BASE:JSON`` (this script
-prints the command); at its zoo entry's horizon a plain learner is the experiment's own (``dvmpc_dense`` at N = 40,
-``dmpc_sparse`` at N = 10), every other run is ``<learner>_n<N>[_gate]``.
+prints the command); at its zoo entry's horizon a plain learner is the experiment's own (``dvmpc_dense`` at N = 5,
+``dmpc_sparse`` at N = 10), every other run is ``<learner>_n<N>[_gate]``. The runs of the five-entry value are the
+``*_noenergy`` learners of :data:`BEFORE`.
 """
 
 from __future__ import annotations
@@ -47,16 +50,33 @@ BASES: dict[str, str] = {"dense": "dvmpc_dense", "sparse": "dmpc_sparse"}
 ENV_IDS: dict[str, str] = {"dense": cartpole.DENSE_ID, "sparse": cartpole.SPARSE_ID}
 EXTRA: dict[str, str] = {
     "sparse, N = 40, gated with 10 starts every 4,000 steps": "dmpc_sparse_n40_gate10",
-    "dense, N = 5, DMPC": "dvmpc_dense_n5_dmpc",
-    "dense, N = 40, without the goal hint": "dvmpc_dense_nohint",
-    "dense, N = 40, DMPC": "dvmpc_dense_dmpc",
-    "dense, N = 40, DMPC, without the goal hint": "dvmpc_dense_dmpc_nohint",
+    "dense, N = 5, DMPC": "dvmpc_dense_dmpc",
+    "dense, N = 5, without the goal hint": "dvmpc_dense_nohint",
 }
 """Further stored runs tabulated when present: the gate with more starts, the other actor, the goal-less model
 (``python -m dvmpc_experiments.cartpole --variant 'dmpc_sparse_n40_gate10:dmpc_sparse:{"policy_kwargs": {"horizon":
-40}, "gate_every": 4000, "gate_episodes": 10}'``, ``'dvmpc_dense_n5_dmpc:dvmpc_dense:{"policy_kwargs": {"horizon": 5,
-"mode": "dmpc"}}'``, ``'dvmpc_dense_nohint:dvmpc_dense:{"goal_hint": false}'``, and ``dvmpc_dense_dmpc`` /
-``dvmpc_dense_dmpc_nohint`` with ``{"policy_kwargs": {"mode": "dmpc"}}``, the second with ``"goal_hint": false``)."""
+40}, "gate_every": 4000, "gate_episodes": 10}'``, ``'dvmpc_dense_dmpc:dvmpc_dense:{"policy_kwargs": {"mode":
+"dmpc"}}'``, ``'dvmpc_dense_nohint:dvmpc_dense:{"goal_hint": false}'``)."""
+BEFORE: dict[str, str] = {
+    "dense, N = 5": "dvmpc_dense_n5_noenergy",
+    "dense, N = 5, gated": "dvmpc_dense_n5_gate_noenergy",
+    "dense, N = 5, DMPC": "dvmpc_dense_n5_dmpc_noenergy",
+    "dense, N = 40": "dvmpc_dense_n40_noenergy",
+    "dense, N = 40, DMPC": "dvmpc_dense_n40_dmpc_noenergy",
+    "dense, N = 40, without the goal hint": "dvmpc_dense_n40_nohint_noenergy",
+    "dense, N = 40, DMPC, without the goal hint": "dvmpc_dense_n40_dmpc_nohint_noenergy",
+    "sparse, N = 10": "dmpc_sparse_n10_noenergy",
+    "sparse, N = 10, gated": "dmpc_sparse_n10_gate_noenergy",
+    "sparse, N = 40": "dmpc_sparse_n40_noenergy",
+    "sparse, N = 40, gated": "dmpc_sparse_n40_gate_noenergy",
+    "sparse, N = 40, gated with 10 starts every 4,000 steps": "dmpc_sparse_n40_gate10_noenergy",
+}
+"""The stored runs of the five-entry value ``[x, cos, sin, x_dot, theta_dot]`` without the LQR prior, the design
+before: each is a variant of the dense or sparse learner with its horizon (and gate, mode or goal hint) and
+:data:`FIVE_ENTRY` in its overrides, e.g. ``'dmpc_sparse_n40_noenergy:dmpc_sparse:{"policy_kwargs": {"horizon": 40,
+"value_lqr_weight": 0.0}, "model": {"value_energy": false}}'``."""
+FIVE_ENTRY: dict[str, Any] = {"model": {"value_energy": False}, "policy_kwargs": {"value_lqr_weight": 0.0}}
+"""The overrides of the design before (the five-entry value input, no LQR prior)."""
 AFTER = 5000
 """The curve points from this many env steps on are checked for drops (the issue's M5)."""
 
@@ -78,15 +98,18 @@ def learner(reward: str, horizon: int, gated: bool) -> tuple[str, str | None]:
 
 
 def untrained_row(horizon: int) -> dict[str, Any]:
-    """Success and dense return of Naive, Expert, untrained TDMPC and DMPC at one horizon."""
+    """Success and dense return of Naive, Expert, and the untrained TDMPC and DMPC of the dense entry (today's prior,
+    then the five-entry value as ``tdmpc_before``/``dmpc_before``) at one horizon."""
     th.set_num_threads(1)
     out: dict[str, Any] = {}
-    with tempfile.TemporaryDirectory() as logs:
-        hyper = cartpole.entry_hyperparams("dvmpc", cartpole.DENSE_ID, {"policy_kwargs": {"horizon": horizon}}, {})
-        model = cartpole.build_model("dvmpc", cartpole.DENSE_ID, logs, seed=0, hyperparams=hyper)
-    for mode in ("naive", "expert", "tdmpc", "dmpc"):
-        res = cartpole.evaluate(model.policy.clone(mode), cartpole.DENSE_ID, {}, cartpole.EVAL_SEEDS)
-        out[mode] = {"success": res["success"], "dense_return": res["dense_return"]}
+    for suffix, overrides in (("", {}), ("_before", FIVE_ENTRY)):
+        with tempfile.TemporaryDirectory() as logs:
+            given = {**overrides, "policy_kwargs": {**overrides.get("policy_kwargs", {}), "horizon": horizon}}
+            hyper = cartpole.entry_hyperparams("dvmpc", cartpole.DENSE_ID, given, {})
+            model = cartpole.build_model("dvmpc", cartpole.DENSE_ID, logs, seed=0, hyperparams=hyper)
+        for mode in ("naive", "expert", "tdmpc", "dmpc") if not suffix else ("tdmpc", "dmpc"):
+            res = cartpole.evaluate(model.policy.clone(mode), cartpole.DENSE_ID, {}, cartpole.EVAL_SEEDS)
+            out[mode + suffix] = {"success": res["success"], "dense_return": res["dense_return"]}
     return out
 
 
@@ -115,23 +138,32 @@ def learning_row(runs_dir: Path, name: str) -> dict[str, Any] | None:
     }
 
 
-def markdown(result: dict[str, Any]) -> str:
-    untrained = result["untrained"]
-    rows = [[n, *(f"{untrained[str(n)][m]['success']:.0%}" for m in ("naive", "expert", "tdmpc", "dmpc"))]
-            for n in result["horizons"]]  # fmt: skip
-    parts = ["Untrained (10 hanging starts, success):", "",
-             table(["N", "naive", "expert", "tdmpc (untrained)", "dmpc (untrained)"], rows), ""]  # fmt: skip
-    lrows = []
-    for key, row in result["learning"].items():
+def _learning_rows(rows: dict[str, Any]) -> list[list[str]]:
+    out = []
+    for key, row in rows.items():
         if row is None:
             continue
         fmt = lambda xs: " ".join(f"{x:.1f}" for x in xs)  # noqa: E731
         gate = f"{np.mean(row['gate_env_steps']):,.0f}" if row["gate_env_steps"] else "-"
-        lrows.append([key, f"{row['steps']:,}", f"{row['final_pooled']:.0%}", fmt(row["final"]), fmt(row["min_after"]),
-                      fmt(row["worst_drop"]), gate])  # fmt: skip
-    parts += ["Learning (5 seeds; per seed: final, lowest after 5k, worst drop after 5k):", "",
-              table(["learner", "env steps", "final (pooled)", "final per seed", "lowest after 5k", "worst drop",
-                     "gate env steps (mean)"], lrows)]  # fmt: skip
+        out.append([key, f"{row['steps']:,}", f"{row['final_pooled']:.0%}", fmt(row["final"]), fmt(row["min_after"]),
+                    fmt(row["worst_drop"]), gate])  # fmt: skip
+    return out
+
+
+def markdown(result: dict[str, Any]) -> str:
+    untrained = result["untrained"]
+    modes = ("naive", "expert", "tdmpc", "dmpc", "tdmpc_before", "dmpc_before")
+    rows = [[n, *(f"{untrained[str(n)][m]['success']:.0%}" for m in modes)] for n in result["horizons"]]
+    head = ["learner", "env steps", "final (pooled)", "final per seed", "lowest after 5k", "worst drop",
+            "gate env steps (mean)"]  # fmt: skip
+    parts = ["Untrained (10 hanging starts, success; the dense entry's value, today's prior and the five-entry value "
+             "before it):", "",
+             table(["N", "naive", "expert", "tdmpc (untrained)", "dmpc (untrained)", "tdmpc, five-entry value",
+                    "dmpc, five-entry value"], rows), "",
+             "Learning, today's value prior (5 seeds; per seed: final, lowest after 5k, worst drop after 5k):", "",
+             table(head, _learning_rows(result["learning"])), "",
+             "Learning, the five-entry value before it:", "",
+             table(head, _learning_rows(result["learning_before"]))]  # fmt: skip
     return "\n".join(parts)
 
 
@@ -159,6 +191,7 @@ def main(argv: list[str] | None = None) -> None:
     result = {"horizons": args.horizons, "untrained": untrained,
               "learning": {key: learning_row(runs_dir, name) for key, name in
                            {**{k: n for k, (n, _) in names.items()}, **EXTRA}.items()},
+              "learning_before": {key: learning_row(runs_dir, name) for key, name in BEFORE.items()},
               "learning_command": command,
               "command": invocation}  # fmt: skip
     text = markdown(result)

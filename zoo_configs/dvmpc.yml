@@ -9,7 +9,7 @@
 # comments inside it are part of that string. replay_buffer_kwargs is read as it stands.
 
 # The module whose import registers the env ids below; dvmpc-zoo imports it (RL Zoo ignores this key).
-gym_packages: [ugv_envs, cartpole_envs]
+gym_packages: [ugv_envs, cartpole_envs, dmc_envs]
 
 
 # Dense reward -(x_e^2 + y_e^2), TDMPC roll-outs: the paper's main setting (Sections 3, 4.2-4.4; Appendix A).
@@ -139,6 +139,78 @@ CartPole/SwingUpSparse-v0:
     dict(
         mode="dmpc",           # actor: the value as stage (exact value gain) and terminal cost (DMPC); no reward needed
         horizon=10,            # N in steps of 0.05 s (0.5 s): the value carries the swing-up (benchmarks/cartpole_horizons.py)
+        qp_solver="hpipm",     # CasADi conic plugin for the SQP's QPs
+        sqp_iterations=1,      # SQP iterations per control step (the real-time iteration)
+        mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian
+        warm_start_tolerance=1.0,   # max-norm gap up to which the shifted plan is reused
+        net_arch=[64, 64],     # hidden layers of the value network
+        value_architecture="icnn",  # input-convex: V concave, its maximum at the upright rest over the centre
+        value_envelope=1.0,    # fixed quadratic envelope: V falls off the data
+        value_curvature="auto",     # the value's exact (concave) Hessian in the QP
+        value_stage="difference",   # DMPC's stage term: the exact value gain of a step
+    )
+  replay_buffer_kwargs:        # symmetry augmentation about the rail's centre
+    mirror_obs: "cartpole_envs.symmetry:mirror_obs"        # observation mirror
+    mirror_action: "cartpole_envs.symmetry:mirror_action"  # action mirror
+
+# DeepMind Control's MuJoCo cart-pole (dmc_envs, the [dmc] extra): action repeat 5 (0.05 s, the cart-pole's period),
+# 200-step episodes of 1000 DMC steps, DMC's reward summed over the repeat and shifted by -1 per DMC step (so <= 0, as
+# the value's non-positive output assumes; evaluation reports DMC's own return). The cart-pole entries' settings, with
+# a 1 s horizon (N = 20): the untrained DMPC swings up at N = 20 and not at N = 10 (benchmarks/dmc_cartpole.py). The
+# budget is TD-MPC's 100k DMC steps (Hansen, Wang, Su, ICML 2022), 20k env steps.
+DMC/CartPoleSwingUp-v0:
+  n_timesteps: 20000           # env steps: 100k DMC steps, 100 episodes
+  policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target
+  gamma: 0.99                  # discount of the n-step targets and of the MPC's stages (per 0.05 s)
+  n_steps: 20                  # n of the n-step target R^(n): 1 s
+  batch_size: 128              # minibatch M before mirror augmentation (the augmented batch has 2 M samples)
+  train_freq: 1                # Z: train the critic every Z env steps
+  gradient_steps: 1            # critic updates per training
+  tau: 0.005                   # Polyak coefficient of the target critic
+  learning_rate: 1.0e-3        # Adam step size of the critic
+  beta: 0.1                    # weight of the Jacobian penalty beta * mean(||dV/ds||^2)
+  weight_decay: 1.0e-5         # lambda of the L2 term lambda * ||theta||^2 in the critic's loss
+  learning_starts: 200         # env steps (driven by the MPC) before the first critic update: 1 episode
+  buffer_size: 20000           # replay capacity in transitions: the whole run fits
+  policy_kwargs: |
+    dict(
+        mode="tdmpc",          # actor: DMC's dense reward (CasADi, dmc_envs.rewards) as stage cost + value as terminal cost
+        horizon=20,            # MPC horizon N in steps of 0.05 s (1 s)
+        qp_solver="hpipm",     # CasADi conic plugin for the SQP's QPs
+        sqp_iterations=1,      # SQP iterations per control step (the real-time iteration)
+        mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian
+        warm_start_tolerance=1.0,   # max-norm gap (m, rad, m/s, rad/s) up to which the shifted plan is reused
+        net_arch=[64, 64],     # hidden layers of the value network
+        value_architecture="icnn",  # input-convex: V concave in its input, its maximum at the upright rest
+        value_envelope=1.0,    # fixed quadratic envelope: V falls off the data
+        value_curvature="auto",     # the value's exact (concave) Hessian in the QP
+        value_stage="difference",   # DMPC's stage term (unused in tdmpc)
+    )
+  replay_buffer_kwargs:        # symmetry augmentation about the rail's centre (MuJoCo's cart-pole is mirror-symmetric)
+    mirror_obs: "cartpole_envs.symmetry:mirror_obs"        # x, sin theta, the speeds and the forces negated
+    mirror_action: "cartpole_envs.symmetry:mirror_action"  # the force command negated
+
+# Sparse DMC reward (1 while cos theta >= 0.995 and |x| <= 0.25 m, else 0; shifted to 0 / -1 per DMC step), DMPC
+# roll-outs (the value alone plans; the sparse reward is not differentiable): the dense entry with the actor mode
+# changed.
+DMC/CartPoleSwingUpSparse-v0:
+  n_timesteps: 20000           # env steps: 100k DMC steps, 100 episodes
+  policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target
+  gamma: 0.99                  # discount of the n-step targets and of the MPC's stages
+  n_steps: 20                  # n of the n-step target R^(n)
+  batch_size: 128              # minibatch M before mirror augmentation
+  train_freq: 1                # Z: train the critic every Z env steps
+  gradient_steps: 1            # critic updates per training
+  tau: 0.005                   # Polyak coefficient of the target critic
+  learning_rate: 1.0e-3        # Adam step size of the critic
+  beta: 0.1                    # weight of the Jacobian penalty
+  weight_decay: 1.0e-5         # lambda of the L2 term in the critic's loss
+  learning_starts: 200         # env steps (driven by the MPC) before the first critic update
+  buffer_size: 20000           # replay capacity in transitions: the whole run fits
+  policy_kwargs: |
+    dict(
+        mode="dmpc",           # actor: the value as stage (exact value gain) and terminal cost (DMPC); no reward needed
+        horizon=20,            # N in steps of 0.05 s (1 s)
         qp_solver="hpipm",     # CasADi conic plugin for the SQP's QPs
         sqp_iterations=1,      # SQP iterations per control step (the real-time iteration)
         mu=1e-3,               # Levenberg-Marquardt damping of the Gauss-Newton Hessian

@@ -205,9 +205,9 @@ class DMCCartPoleEnv(gym.Env):
         return DMCCartPolePredictionModel(self.reward_type, self.action_repeat, self.reward_offset)
 
     @property
-    def physics(self) -> Any:
-        """DMC's ``Physics`` (MuJoCo's model and data), for tests and diagnostics."""
-        return self._dmc.physics
+    def dmc(self) -> Any:
+        """The wrapped ``dm_control`` environment (its ``physics`` and ``task``), for tests and diagnostics."""
+        return self._dmc
 
     @property
     def plant_state(self) -> np.ndarray:

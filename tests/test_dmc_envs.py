@@ -298,3 +298,13 @@ def test_no_rendering_backend_is_needed() -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=environ, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "disable" and "GLFW" not in proc.stderr
+
+
+def test_zoo_entries_build_their_modes(tmp_path: Path) -> None:
+    from sb3_dvmpc.zoo import build_model
+
+    for env_id, mode in ((DENSE_ID, "tdmpc"), (SPARSE_ID, "dmpc")):
+        model = build_model("dvmpc", env_id, tmp_path / mode, seed=0)
+        kwargs = model.policy._get_constructor_parameters()
+        assert (kwargs["mode"], kwargs["horizon"], model.n_steps, model.gamma) == (mode, 20, 20, 0.99)
+        assert model.policy.prediction_model == gym.make(env_id).unwrapped.prediction_model()

@@ -376,7 +376,7 @@ def test_env_packages_come_from_the_conf_file_or_the_command_line(tmp_path: Path
     zoo._prepare_replay(cli, "enjoy")
     assert "cli_pkg/Pendulum-v0" in gym.registry
     # The packaged configs name the robot packages, so their ids need no flag.
-    assert zoo._config_packages(zoo.config_path("dvmpc")) == ["ugv_envs", "cartpole_envs"]
+    assert zoo._config_packages(zoo.config_path("dvmpc")) == ["ugv_envs", "cartpole_envs", "dmc_envs"]
 
 
 def test_unknown_command_is_refused() -> None:

@@ -1,7 +1,8 @@
 """DeepMind Control's MuJoCo cart-pole (dmc_envs): DVMPC against TD-MPC's published curves, in DMC steps.
 
-Two parts, written to ``benchmarks/results/dmc_cartpole.json`` (and ``.md``); every return is DMC's own (the sum of
-``info["dmc_reward"]``, at most 1000 per episode of 1000 DMC steps), whatever the training reward's shift:
+Two parts, written to ``benchmarks/results/dmc_cartpole.json`` (and ``.md``, and the learning curves' ``.png``);
+every return is DMC's own (the sum of ``info["dmc_reward"]``, at most 1000 per episode of 1000 DMC steps), whatever
+the training reward's shift:
 
 * **untrained**: Naive, Expert, and the untrained TDMPC and DMPC (the zoo entries' value before any data) at
   N = 10, 20, 40 on both tasks, 5 fixed episodes (``reset(seed=s)``, ``s`` in ``EVAL_SEEDS``). The sparse reward cannot
@@ -36,6 +37,7 @@ import numpy as np
 import torch as th
 
 from dmc_envs.prediction import DMCCartPolePredictionModel
+from dvmpc_experiments import plotting
 from dvmpc_experiments.cartpole import entry_hyperparams, eval_agent, stored, write_json
 from dvmpc_experiments.report import jsonable, table
 from sb3_dvmpc.evaluation import CurveCallback, run_episode
@@ -208,6 +210,26 @@ def learning_markdown(result: dict[str, Any]) -> str:
     return "\n".join(parts)
 
 
+def plot(result: dict[str, Any], path: Path) -> None:
+    """DMC return against DMC steps: every seed, their mean, and TD-MPC's published per-seed range, per task."""
+    plt = plotting.pyplot()
+    fig, axes = plt.subplots(1, len(result), figsize=(5.5 * len(result), 4), squeeze=False)
+    for ax, (task, s) in zip(axes[0], result.items(), strict=True):
+        curves = np.array(s["mean_return_per_seed"])
+        ax.plot(s["dmc_steps"], curves.T, color="C0", alpha=0.35, lw=0.8)
+        ax.plot(s["dmc_steps"], curves.mean(axis=0), color="C0", lw=2, marker="o", label=f"DVMPC ({len(curves)} seeds)")
+        steps = sorted(k for k in s["tdmpc"] if k <= max(s["dmc_steps"]))
+        low, high = (np.array([s["tdmpc"][k][i] for k in steps]) for i in (0, 1))
+        ax.fill_between(steps, low, high, color="C1", alpha=0.3, label="TD-MPC, lowest-highest seed")
+        ax.set(title=task, xlabel="DMC steps", ylabel="DMC return (5 episodes)", ylim=(0, 1000))
+        ax.legend(fontsize=8, loc="lower right")
+        ax.grid(alpha=0.3)
+    fig.text(0.01, 0.01, f"TD-MPC: {TDMPC_CITATION}", fontsize=7)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def write(out: Path, part: str, data: dict[str, Any], command: str) -> str:
     """Merge ``part`` into the results JSON (the other part kept) and rewrite the Markdown from both."""
     result = json.loads(out.read_text()) if out.exists() else {}
@@ -219,6 +241,7 @@ def write(out: Path, part: str, data: dict[str, Any], command: str) -> str:
         texts.append(untrained_markdown(result["untrained"]["data"]))
     if "learning" in result:
         texts.append(learning_markdown(_int_keys(result["learning"]["data"])))
+        plot(_int_keys(result["learning"]["data"]), out.with_suffix(".png"))
     text = "\n\n".join(texts)
     out.with_suffix(".md").write_text(text + "\n")
     return text

@@ -40,19 +40,22 @@ class DMCCartPolePredictionModel(CartPolePredictionModel):
     :param reward: ``"dense"`` (DMC's smooth ``swingup`` reward; differentiable) or ``"sparse"`` (``swingup_sparse``)
     :param action_repeat: DMC steps of 0.01 s per control period
     :param reward_offset: added to DMC's reward of every DMC step (the env's ``reward_offset``)
+    :param value_energy: the pole's energy error in the value input (``CartPolePredictionModel``'s option). Off here:
+        the DMC benchmark's runs were made with the five-entry value, and the energy input is not measured on DMC yet.
     """
 
-    def __init__(self, reward: str = "dense", action_repeat: int = 5, reward_offset: float = -1.0) -> None:
-        super().__init__(dmc_cartpole_params(action_repeat), reward)
+    def __init__(self, reward: str = "dense", action_repeat: int = 5, reward_offset: float = -1.0,
+                 value_energy: bool = False) -> None:  # fmt: skip
+        super().__init__(dmc_cartpole_params(action_repeat), reward, value_energy=value_energy)
         self.action_repeat = action_repeat
         self.reward_offset = float(reward_offset)
 
     def __repr__(self) -> str:
         return (f"DMCCartPolePredictionModel(reward={self.reward_type!r}, action_repeat={self.action_repeat}, "
-                f"reward_offset={self.reward_offset})")  # fmt: skip
+                f"reward_offset={self.reward_offset}, value_energy={self.value_energy})")  # fmt: skip
 
     def _key(self) -> tuple[Any, ...]:
-        return self.reward_type, self.action_repeat, self.reward_offset
+        return self.reward_type, self.action_repeat, self.reward_offset, self.value_energy
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, DMCCartPolePredictionModel) and self._key() == other._key()

@@ -104,20 +104,33 @@ def untrained(tasks: list[str], workers: int) -> dict[str, dict[str, dict[str, l
 # ---- learning --------------------------------------------------------------------------------------------------------
 
 
-def signature(task: str, steps: int, every: int) -> dict[str, Any]:
-    """What a stored run must match to be reused (the zoo entry included, so that a changed entry reruns it)."""
-    entry = entry_hyperparams("dvmpc", ENV_IDS[task], {"policy_kwargs": {}}, {})
-    return {"task": task, "dmc_steps": steps, "every": every, "eval_seeds": list(EVAL_SEEDS), "policy_kwargs": repr(entry)}
+def hyperparams(task: str, variant: dict[str, Any]) -> dict[str, Any]:
+    """The zoo entry's hyperparameters with a variant's: ``"policy_kwargs"`` merged into the entry's, ``"model"`` the
+    keyword arguments of the task's prediction model (e.g. ``{"value_energy": true}``)."""
+    kwargs = dict(variant.get("policy_kwargs", {}))
+    if variant.get("model"):
+        reward = "sparse" if task == "swingup_sparse" else "dense"
+        kwargs["prediction_model"] = DMCCartPolePredictionModel(reward, **variant["model"])
+    return entry_hyperparams("dvmpc", ENV_IDS[task], {"policy_kwargs": kwargs}, {})
+
+
+def signature(task: str, steps: int, every: int, variant: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What a stored run must match to be reused (the zoo entry and any variant included, so that a changed entry
+    reruns it)."""
+    entry = hyperparams(task, variant or {})
+    sig = {"task": task, "dmc_steps": steps, "every": every, "eval_seeds": list(EVAL_SEEDS), "policy_kwargs": repr(entry)}
+    return {**sig, "variant": variant} if variant else sig
 
 
 def run_path(runs: Path, task: str, seed: int, partial: bool = False) -> Path:
     return runs / f"{task}_seed{seed}{'.partial' if partial else ''}.json"
 
 
-def train_seed(task: str, seed: int, steps: int, every: int, runs: str) -> dict[str, Any]:
-    """Train one seed from the zoo entry with a DMC-return curve; store it in ``runs`` and return it."""
+def train_seed(task: str, seed: int, steps: int, every: int, runs: str, variant: dict[str, Any] | None = None) -> dict:
+    """Train one seed from the zoo entry (and a variant's changes) with a DMC-return curve; store it in ``runs`` and
+    return it."""
     th.set_num_threads(1)
-    sig, partial = signature(task, steps, every), run_path(Path(runs), task, seed, partial=True)
+    sig, partial = signature(task, steps, every, variant), run_path(Path(runs), task, seed, partial=True)
 
     def point(m: Any) -> dict[str, Any]:
         returns = dmc_returns(eval_agent(m), ENV_IDS[task])
@@ -126,7 +139,7 @@ def train_seed(task: str, seed: int, steps: int, every: int, runs: str) -> dict[
         return {"returns": returns}
 
     with tempfile.TemporaryDirectory() as logs:
-        model = build_model("dvmpc", ENV_IDS[task], logs, seed=seed)
+        model = build_model("dvmpc", ENV_IDS[task], logs, seed=seed, hyperparams=hyperparams(task, variant or {}))
         curve = CurveCallback(every // ACTION_REPEAT, point, at_start=True, timed=True)
         t0 = time.perf_counter()
         model.learn(steps // ACTION_REPEAT, callback=curve)
@@ -142,22 +155,23 @@ def _in_dmc_steps(points: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{**p, "dmc_steps": p["steps"] * ACTION_REPEAT} for p in points]
 
 
-def learning(tasks: list[str], seeds: int, steps: int, every: int, runs: Path, workers: int, no_train: bool) -> dict:
+def learning(tasks: list[str], seeds: int, steps: int, every: int, runs: Path, workers: int, no_train: bool,
+             variant: dict[str, Any] | None = None) -> dict:  # fmt: skip
     """Every (task, seed) not stored yet on ``workers`` processes, then each task's runs (``no_train``: stored only,
-    partial ones included)."""
+    partial ones included); ``variant`` changes the zoo entries (see :func:`hyperparams`)."""
     runs.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict[int, dict]] = {task: {} for task in tasks}
     with ProcessPoolExecutor(max_workers=workers) as pool:
         futures = {}
         for task in tasks:
-            sig = signature(task, steps, every)
+            sig = signature(task, steps, every, variant)
             for seed in range(seeds):
                 done = stored(run_path(runs, task, seed), sig)
                 done = done or (stored(run_path(runs, task, seed, partial=True), sig) if no_train else None)
                 if done is not None:
                     results[task][seed] = done
                 elif not no_train:
-                    futures[(task, seed)] = pool.submit(train_seed, task, seed, steps, every, str(runs))
+                    futures[(task, seed)] = pool.submit(train_seed, task, seed, steps, every, str(runs), variant)
         for (task, seed), future in futures.items():
             results[task][seed] = future.result()
             print(f"  {task} seed {seed}: {results[task][seed]['curve'][-1]['returns']}", flush=True)
@@ -263,12 +277,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-train", action="store_true", help="tabulate the stored runs only (partial ones too)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--out", type=Path, default=RESULTS / "dmc_cartpole.json")
+    parser.add_argument("--variant", type=json.loads, default=None, metavar="JSON",
+                        help='changes to the zoo entries, e.g. '
+                             '\'{"policy_kwargs": {"mode": "dmpc"}, "model": {"value_energy": true}}\'')  # fmt: skip
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
     if args.part == "untrained":
         data = untrained(args.tasks, args.workers)
     else:
-        data = learning(args.tasks, args.seeds, args.steps, args.every, args.runs, args.workers, args.no_train)
+        data = learning(args.tasks, args.seeds, args.steps, args.every, args.runs, args.workers, args.no_train, args.variant)
     command = "python benchmarks/dmc_cartpole.py " + " ".join(argv if argv is not None else sys.argv[1:])
     print(write(args.out, args.part, data, command))
     print(f"\n{time.perf_counter() - t0:.0f} s on {args.workers} workers")

@@ -460,4 +460,4 @@ def test_train_records_the_env_packages_for_replay(tmp_path: Path, monkeypatch: 
 def test_the_trained_run_lists_its_packages(dvmpc_run: Path) -> None:
     args = yaml.load((dvmpc_run / "logs" / "dvmpc" / f"{FOLDER}_1" / FOLDER / "args.yml").read_text(),
                      Loader=yaml.UnsafeLoader)  # fmt: skip
-    assert args["gym_packages"] == ["ugv_envs", "cartpole_envs"]
+    assert args["gym_packages"] == ["ugv_envs", "cartpole_envs", "dmc_envs"]  # the packaged config's, in its order

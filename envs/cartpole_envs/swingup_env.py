@@ -26,6 +26,18 @@ def _checked_number(name: str, value: Any, low: float, strict: bool) -> float:
     return float(value)
 
 
+def checked_action(action: Any) -> float:
+    """The one normalised force command of ``action`` (shape ``(1,)``, ``(1, 1)`` or scalar) as a float, if it is
+    finite; else ``ValueError`` (the cart-pole envs clip it to [-1, 1] themselves)."""
+    a = np.asarray(action, dtype=float)
+    if a.shape not in ((1,), (1, 1), ()):
+        raise ValueError(f"action must have shape (1,), got {a.shape}")
+    a = float(a.reshape(()))
+    if not math.isfinite(a):
+        raise ValueError(f"action {a} is not finite; actions must be finite numbers in [-1, 1]")
+    return a
+
+
 def _checked_tau(force_time_constant: Any, params: CartPoleParams) -> float:
     tau = _checked_number("force_time_constant", force_time_constant, 0.0, False)
     h = params.dt / (params.substeps * LAG_SUBSTEPS)
@@ -210,12 +222,7 @@ class CartPoleSwingUpEnv(gym.Env):
         """Apply one force command for ``dt``; see the class docstring for the reward and the episode end."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=float)
-        if a.shape not in ((1,), (1, 1), ()):
-            raise ValueError(f"action must have shape (1,), got {a.shape}")
-        a = float(a.reshape(()))
-        if not math.isfinite(a):
-            raise ValueError(f"action {a} is not finite; actions must be finite numbers in [-1, 1]")
+        a = checked_action(action)
         p = self.params
         cmd = float(np.clip(action_to_force(min(max(a, -1.0), 1.0), p), -p.force_max, p.force_max))
         self._s, force = plant_step(self._s, self._force, cmd, p, self.tau)

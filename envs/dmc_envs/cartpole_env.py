@@ -11,6 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cartpole_envs.model import speed_bounds
+from cartpole_envs.swingup_env import checked_action
 from dmc_envs.model import EPISODE_STEPS, GEAR, RAIL, TIMESTEP, dmc_cartpole_params
 from dmc_envs.rewards import in_target
 
@@ -181,12 +182,7 @@ class DMCCartPoleEnv(gym.Env):
         """Hold the action for ``action_repeat`` DMC steps; the reward is DMC's summed, plus the offsets."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=float)
-        if a.shape not in ((1,), (1, 1), ()):
-            raise ValueError(f"action must have shape (1,), got {a.shape}")
-        a = float(a.reshape(()))
-        if not math.isfinite(a):
-            raise ValueError(f"action {a} is not finite; actions must be finite numbers in [-1, 1]")
+        a = checked_action(action)
         control = np.array([min(max(a, -1.0), 1.0)])
         dmc_reward = 0.0
         for _ in range(self.action_repeat):

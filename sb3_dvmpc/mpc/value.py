@@ -491,12 +491,8 @@ def casadi_value_oracle(
     grad_y, grad_y_dot = _backward(spec, layers, d1s, curv_dots if hvp else None, m, _dense_mtimes)
     if spec.goal_peak:  # an affine change: the Hessian terms are unchanged
         y, grad_y = _goal_peak(spec, layers, y, grad_y, x, _dense_mtimes)
-    curvature = spec.envelope_curvature
-    if curvature is not None:
-        k = ca.DM(curvature)
-        kx = ca.mtimes(k, x)
-        y = y - spec.sign * 0.5 * ca.sum1(x * kx)
-        grad_y = grad_y - spec.sign * kx
+    if spec.envelope_curvature is not None:
+        k, y, grad_y = _matrix_envelope(spec, x, y, grad_y)
         grad_y_dot = grad_y_dot - spec.sign * ca.mtimes(k, x_dot) if hvp else None
     elif kappa > 0:
         y = y - spec.sign * 0.5 * kappa * ca.sum1(x * x)
@@ -511,6 +507,14 @@ def casadi_value_oracle(
         inv_scale, 1, m
     )
     return v, grad, hq
+
+
+def _matrix_envelope(spec: ValueSpec, x: ca.MX, y: ca.MX, grad_y: ca.MX) -> tuple[ca.DM, ca.MX, ca.MX]:
+    """The full envelope ``q = 1/2 x^T K x`` (``K = kappa I + M``) taken off ``y (1, M)`` and its gradient off
+    ``grad_y (n, M)``, for scaled inputs ``x (n, M)``; returns ``K`` too (for the tangent or the Hessian)."""
+    k = ca.DM(spec.envelope_curvature)
+    kx = ca.mtimes(k, x)
+    return k, y - spec.sign * 0.5 * ca.sum1(x * kx), grad_y - spec.sign * kx
 
 
 def _backward(spec: ValueSpec, layers: list, d1s: list, curv_dots: list | None, m: int, mtimes):  # type: ignore[no-untyped-def, type-arg]
@@ -597,12 +601,8 @@ def casadi_value_hessian(spec: ValueSpec, s: ca.MX, theta: ca.MX) -> tuple[ca.MX
     grad_y = grad_y + delta  # the first layer's W_0^T delta_0 is w.r.t. the scaled input
     if spec.goal_peak:  # an affine change: the Hessian terms are unchanged
         y, grad_y = _goal_peak(spec, layers, y, grad_y, x, _dense_mtimes)
-    curvature = spec.envelope_curvature
-    if curvature is not None:
-        k = ca.DM(curvature)
-        kx = ca.mtimes(k, x)
-        y = y - spec.sign * 0.5 * ca.sum1(x * kx)
-        grad_y = grad_y - spec.sign * kx
+    if spec.envelope_curvature is not None:
+        k, y, grad_y = _matrix_envelope(spec, x, y, grad_y)
         hess_y = hess_y - spec.sign * ca.repmat(k, 1, m)
     elif kappa > 0:
         y = y - spec.sign * 0.5 * kappa * ca.sum1(x * x)

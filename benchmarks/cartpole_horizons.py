@@ -52,13 +52,14 @@ EXTRA: dict[str, str] = {
     "sparse, N = 40, gated with 10 starts every 4,000 steps": "dmpc_sparse_n40_gate10",
     "dense, N = 5, DMPC": "dvmpc_dense_dmpc",
     "dense, N = 5, without the goal hint": "dvmpc_dense_nohint",
+    "dense, N = 5, DMPC, without the goal hint": "dvmpc_dense_dmpc_nohint",
     "dense, N = 5, without the LQR prior": "dvmpc_dense_nolqr",
 }
 """Further stored runs tabulated when present: the gate with more starts, the other actor, the goal-less model
 (``python -m dvmpc_experiments.cartpole --variant 'dmpc_sparse_n40_gate10:dmpc_sparse:{"policy_kwargs": {"horizon":
 40}, "gate_every": 4000, "gate_episodes": 10}'``, ``'dvmpc_dense_dmpc:dvmpc_dense:{"policy_kwargs": {"mode":
-"dmpc"}}'``, ``'dvmpc_dense_nohint:dvmpc_dense:{"goal_hint": false}'``, ``'dvmpc_dense_nolqr:dvmpc_dense:{"policy_kwargs":
-{"value_lqr_weight": 0.0}}'``)."""
+"dmpc"}}'``, ``'dvmpc_dense_nohint:dvmpc_dense:{"goal_hint": false}'``, ``dvmpc_dense_dmpc_nohint`` with both,
+``'dvmpc_dense_nolqr:dvmpc_dense:{"policy_kwargs": {"value_lqr_weight": 0.0}}'``)."""
 BEFORE: dict[str, str] = {
     "dense, N = 5": "dvmpc_dense_n5_noenergy",
     "dense, N = 5, gated": "dvmpc_dense_n5_gate_noenergy",

@@ -412,7 +412,9 @@ class DVMPC(OffPolicyAlgorithm):
         """Refuse a replay batch with non-finite observations or rewards before any loss is computed: they came from
         the env (or from whatever filled the buffer), not from the critic's settings."""
         parts = {"observation": data.observations, "next observation": data.next_observations, "reward": data.rewards}
-        for what, values in parts.items():
+        # On the hot path only the finiteness test; the per-part masks and counts only once something is wrong.
+        finite = all(bool(th.isfinite(values).all()) for values in parts.values())
+        for what, values in parts.items() if not finite else ():
             bad = ~th.isfinite(values)
             if bad.any():
                 raise ValueError(
@@ -420,7 +422,8 @@ class DVMPC(OffPolicyAlgorithm):
                     f"its {what}s (of {values.numel()}): the env produced them (the buffer holds what env.step() "
                     "returned), not the learning rate, beta or gamma; make the env's observations and rewards finite."
                 )
-        self._warn_positive_reward(data.rewards.detach().cpu().numpy(), "sampled")
+        if not self._warned_positive_reward:  # no host copy of the rewards once the warning is given
+            self._warn_positive_reward(data.rewards.detach().cpu().numpy(), "sampled")
 
     def _warn_positive_reward(self, rewards: np.ndarray, how: str) -> None:
         # Once per model: the first positive reward says what is wrong; more of them say nothing new.

@@ -8,7 +8,7 @@ Two tables, written to ``benchmarks/results/cartpole_horizons.json`` (and ``.md`
   envelope) and with the five-entry value before it. Success is the same measure for both rewards
   (``cartpole_envs.success.held_upright``).
 * **Learning** (from the cart-pole experiment's stored runs, 5 seeds each): dense TDMPC (10k steps) and sparse DMPC
-  (40k) at each N, each plain and gated (``gate_every=2000, gate_episodes=3``): the final success pooled and per
+  (40k) at each N, each with the package's default gate and ungated (``gate_every=0``): the final success pooled and per
   seed, each seed's lowest success after 5k steps and its worst drop below its best earlier point after 5k, and the
   gate's env steps (its evaluations, counted apart from the training steps).
 
@@ -45,21 +45,21 @@ from dvmpc_experiments.sample_efficiency import worst_drop
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = RESULTS / "experiments"
 HORIZONS: tuple[int, ...] = (5, 10, 20, 40)
-GATE: dict[str, int] = {"gate_every": 2000, "gate_episodes": 3}
 BASES: dict[str, str] = {"dense": "dvmpc_dense", "sparse": "dmpc_sparse"}
 ENV_IDS: dict[str, str] = {"dense": cartpole.DENSE_ID, "sparse": cartpole.SPARSE_ID}
 EXTRA: dict[str, str] = {
-    "sparse, N = 40, gated with 10 starts every 4,000 steps": "dmpc_sparse_n40_gate10",
-    "dense, N = 5, DMPC": "dvmpc_dense_dmpc",
-    "dense, N = 5, without the goal hint": "dvmpc_dense_nohint",
-    "dense, N = 5, DMPC, without the goal hint": "dvmpc_dense_dmpc_nohint",
-    "dense, N = 5, without the LQR prior": "dvmpc_dense_nolqr",
+    "dense, N = 5, DMPC, ungated": "dvmpc_dense_dmpc",
+    "dense, N = 5, without the goal hint, ungated": "dvmpc_dense_nohint",
+    "dense, N = 5, DMPC, without the goal hint, ungated": "dvmpc_dense_dmpc_nohint",
+    "dense, N = 5, without the LQR prior, ungated": "dvmpc_dense_nolqr",
+    "sparse, N = 40, planner-state conservatism 1, ungated": "dmpc_sparse_n40_plan1",
 }
-"""Further stored runs tabulated when present: the gate with more starts, the other actor, the goal-less model
-(``python -m dvmpc_experiments.cartpole --variant 'dmpc_sparse_n40_gate10:dmpc_sparse:{"policy_kwargs": {"horizon":
-40}, "gate_every": 4000, "gate_episodes": 10}'``, ``'dvmpc_dense_dmpc:dvmpc_dense:{"policy_kwargs": {"mode":
-"dmpc"}}'``, ``'dvmpc_dense_nohint:dvmpc_dense:{"goal_hint": false}'``, ``dvmpc_dense_dmpc_nohint`` with both,
-``'dvmpc_dense_nolqr:dvmpc_dense:{"policy_kwargs": {"value_lqr_weight": 0.0}}'``)."""
+"""Further stored runs tabulated when present: the other actor, the goal-less model, no LQR prior and the planner-state
+conservatism, each ungated (``python -m dvmpc_experiments.cartpole --variant 'dvmpc_dense_dmpc:dvmpc_dense:{"policy_kwargs":
+{"mode": "dmpc"}, "gate_every": 0}'``, ``'dvmpc_dense_nohint:dvmpc_dense:{"goal_hint": false, "gate_every": 0}'``,
+``dvmpc_dense_dmpc_nohint`` with both, ``'dvmpc_dense_nolqr:dvmpc_dense:{"policy_kwargs": {"value_lqr_weight": 0.0},
+"gate_every": 0}'``, ``'dmpc_sparse_n40_plan1:dmpc_sparse:{"policy_kwargs": {"horizon": 40}, "plan_conservatism":
+1.0, "gate_every": 0}'``)."""
 BEFORE: dict[str, str] = {
     "dense, N = 5": "dvmpc_dense_n5_noenergy",
     "dense, N = 5, gated": "dvmpc_dense_n5_gate_noenergy",
@@ -77,7 +77,9 @@ BEFORE: dict[str, str] = {
 """The stored runs of the five-entry value ``[x, cos, sin, x_dot, theta_dot]`` without the LQR prior, the design
 before: each is a variant of the dense or sparse learner with its horizon (and gate, mode or goal hint) and
 :data:`FIVE_ENTRY` in its overrides, e.g. ``'dmpc_sparse_n40_noenergy:dmpc_sparse:{"policy_kwargs": {"horizon": 40,
-"value_lqr_weight": 0.0}, "model": {"value_energy": false}}'``."""
+"value_lqr_weight": 0.0}, "model": {"value_energy": false}, "gate_every": 0}'``. They were made before the gate was
+on by default, so their overrides say what they ran with: ``gate_every=0``, or for the gated ones (3 or 10 starts at a
+fixed interval) ``gate_first`` equal to ``gate_every``."""
 FIVE_ENTRY: dict[str, Any] = {"model": {"value_energy": False}, "policy_kwargs": {"value_lqr_weight": 0.0}}
 """The overrides of the design before (the five-entry value input, no LQR prior)."""
 AFTER = 5000
@@ -90,13 +92,17 @@ def entry_horizon(reward: str) -> int:
 
 
 def learner(reward: str, horizon: int, gated: bool) -> tuple[str, str | None]:
-    """``(name, --variant text or None)`` of the run of one reward, horizon and gating: the experiment's own learner
-    at its entry's horizon, else ``<learner>_n<N>[_gate]`` with the horizon (and the gate) in its overrides."""
+    """``(name, --variant text or None)`` of the run of one reward, horizon and gating. Gated is the package's
+    default: at its entry's horizon that is the experiment's own learner, else ``<learner>_n<N>_gated``. Ungated
+    (``gate_every=0``, the paper's algorithm) it is ``<learner>_ungated`` or ``<learner>_n<N>``."""
     base = BASES[reward]
-    if horizon == entry_horizon(reward) and not gated:
+    at_entry = horizon == entry_horizon(reward)
+    if at_entry and gated:
         return base, None
-    name = f"{base}_n{horizon}" + ("_gate" if gated else "")
-    overrides: dict[str, Any] = {"policy_kwargs": {"horizon": horizon}, **(GATE if gated else {})}
+    name = (base + "_ungated") if at_entry else (f"{base}_n{horizon}" + ("_gated" if gated else ""))
+    overrides: dict[str, Any] = {} if at_entry else {"policy_kwargs": {"horizon": horizon}}
+    if not gated:
+        overrides["gate_every"] = 0
     return name, f"{name}:{base}:{json.dumps(overrides)}"
 
 
@@ -178,7 +184,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--out", type=Path, default=RESULTS / "cartpole_horizons.json")
     args = parser.parse_args(argv)
-    names = {f"{r}, N = {n}{', gated' if g else ''}": learner(r, n, g) for r in BASES for n in args.horizons for g in (0, 1)}
+    names = {f"{r}, N = {n}{'' if g else ', ungated'}": learner(r, n, g) for r in BASES for n in args.horizons for g in (1, 0)}
     variants = [v for _, v in names.values() if v is not None]
     command = "python -m dvmpc_experiments.cartpole --learners dvmpc_dense dmpc_sparse " + " ".join(
         f"--variant '{v}'" for v in variants)  # fmt: skip

@@ -38,7 +38,7 @@ import torch as th
 
 from dmc_envs.prediction import DMCCartPolePredictionModel
 from dvmpc_experiments import plotting
-from dvmpc_experiments.cartpole import entry_hyperparams, eval_agent, stored, write_json
+from dvmpc_experiments.cartpole import entry_hyperparams, eval_agent, package_defaults, stored, write_json
 from dvmpc_experiments.report import jsonable, table
 from sb3_dvmpc.evaluation import CurveCallback, run_episode
 from sb3_dvmpc.zoo import build_model
@@ -106,19 +106,22 @@ def untrained(tasks: list[str], workers: int) -> dict[str, dict[str, dict[str, l
 
 def hyperparams(task: str, variant: dict[str, Any]) -> dict[str, Any]:
     """The zoo entry's hyperparameters with a variant's: ``"policy_kwargs"`` merged into the entry's, ``"model"`` the
-    keyword arguments of the task's prediction model (e.g. ``{"value_energy": true}``)."""
+    keyword arguments of the task's prediction model (e.g. ``{"value_energy": true}``), any other key a DVMPC
+    argument (e.g. ``{"gate_every": 0}``)."""
     kwargs = dict(variant.get("policy_kwargs", {}))
     if variant.get("model"):
         reward = "sparse" if task == "swingup_sparse" else "dense"
         kwargs["prediction_model"] = DMCCartPolePredictionModel(reward, **variant["model"])
-    return entry_hyperparams("dvmpc", ENV_IDS[task], {"policy_kwargs": kwargs}, {})
+    algo = {k: v for k, v in variant.items() if k not in ("policy_kwargs", "model")}
+    return entry_hyperparams("dvmpc", ENV_IDS[task], {**algo, "policy_kwargs": kwargs}, {})
 
 
 def signature(task: str, steps: int, every: int, variant: dict[str, Any] | None = None) -> dict[str, Any]:
-    """What a stored run must match to be reused (the zoo entry and any variant included, so that a changed entry
-    reruns it)."""
+    """What a stored run must match to be reused (the zoo entry, any variant and the package's defaults included, so
+    that a changed entry or default reruns it)."""
     entry = hyperparams(task, variant or {})
-    sig = {"task": task, "dmc_steps": steps, "every": every, "eval_seeds": list(EVAL_SEEDS), "policy_kwargs": repr(entry)}
+    sig = {"task": task, "dmc_steps": steps, "every": every, "eval_seeds": list(EVAL_SEEDS), "policy_kwargs": repr(entry),
+           "defaults": jsonable(package_defaults())}  # fmt: skip
     return {**sig, "variant": variant} if variant else sig
 
 

@@ -22,6 +22,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayB
 from stable_baselines3.common.utils import polyak_update, safe_mean
 
 from sb3_dvmpc.buffers import PlanStateBuffer, SymmetricNStepReplayBuffer
+from sb3_dvmpc.evaluation import StepData
 from sb3_dvmpc.gate import ActorGate
 from sb3_dvmpc.mpc.interface import check_prediction_model
 from sb3_dvmpc.policies import MpcPolicy
@@ -124,14 +125,24 @@ class DVMPC(OffPolicyAlgorithm):
         ``alpha / 2`` target spreads below what the TD fit alone would give. 0 (the default) switches it off.
     :param mirror: Augment the replay samples with the prediction model's symmetry maps (only used when
         ``replay_buffer_class`` is ``None``; no effect if the model has no ``mirror_obs``)
-    :param gate_every: Gate the actor's updates (see :mod:`sb3_dvmpc.gate`): every this many env steps the critic's
-        weights are tried on ``gate_episodes`` fixed starts of ``gate_env`` against the weights the MPC acts with, and
-        taken only if their mean return is no worse than the best accepted one; between gates the MPC keeps its
-        weights while the critic learns. 0 (the default) passes the critic's weights to the MPC after every update,
-        the paper's algorithm.
-    :param gate_episodes: Episodes of each gate evaluation
+    :param gate_every: Gate the actor's updates (see :mod:`sb3_dvmpc.gate`), on by default: at each gate the
+        critic's weights are tried on ``gate_episodes`` fixed starts of ``gate_env`` against the weights the MPC acts
+        with, and taken only if their mean return is no worse than the best accepted one; between gates the MPC keeps
+        its weights while the critic learns. The gates come ``gate_first`` env steps apart at first, the interval
+        doubling up to this many. 0 passes the critic's weights to the MPC after every update, the paper's algorithm.
+        A training env that cannot be copied (no ``gymnasium`` spec) and no ``gate_env`` switch the gate off with a
+        warning.
+    :param gate_first: Env steps to the first gate (>= 1). An early gate lets the MPC take what the first data teach
+        (the UGV's TDMPC is at Expert's level after 1,000 steps); the doubling then spends the gate's episodes where
+        the critic has had more data to change.
+    :param gate_episodes: Episodes of each gate evaluation. Fewer starts cannot tell a controller that fails on some
+        starts from one that never fails (the README's cart-pole section: 3 starts let such candidates through).
     :param gate_tolerance: How far a candidate's mean return may fall below the best accepted one, as a fraction of
         its magnitude (>= 0)
+    :param gate_to_replay: Store the gate's episodes in the replay buffer, so that the critic learns from its own
+        candidate's plans (refused ones included) and not from the incumbent's data alone (see :mod:`sb3_dvmpc.gate`).
+        They stay counted apart from the training steps. A training run with more than one env keeps them out, with a
+        warning, since the buffer's rows hold one step of every env.
     :param gate_env: The env the gate drives (a fresh one, never the training env); ``None`` makes one with
         ``gymnasium.make`` from the training env's spec
     :param torch_threads: CPU threads torch may use during ``learn()`` (restored afterwards). The critic is tiny, so
@@ -181,9 +192,11 @@ class DVMPC(OffPolicyAlgorithm):
         value_prior_margin: float = 0.5,
         plan_conservatism: float = 0.0,
         mirror: bool = True,
-        gate_every: int = 0,
-        gate_episodes: int = 3,
+        gate_every: int = 4000,
+        gate_first: int = 1000,
+        gate_episodes: int = 10,
         gate_tolerance: float = 0.0,
+        gate_to_replay: bool = True,
         gate_env: gym.Env | None = None,
         torch_threads: int | None = 1,
         action_noise: ActionNoise | None = None,
@@ -215,12 +228,12 @@ class DVMPC(OffPolicyAlgorithm):
         self.plan_conservatism = float(plan_conservatism)
         self.mirror = bool(mirror)
         self.gate_every, self.gate_episodes, self.gate_tolerance = int(gate_every), int(gate_episodes), float(gate_tolerance)
+        self.gate_first = int(gate_first)
+        self.gate_to_replay = bool(gate_to_replay)
         self.gate_env = gate_env
         self.gate: ActorGate | None = None
         """The gate's state (its measured returns, decisions and env steps) once it has run."""
         self.torch_threads = torch_threads
-        if self.gate_every > 0 and gate_env is None:
-            self._training_env_spec()  # refuse now a gate that could not make its env
         if _init_setup_model:
             self._setup_model()
 
@@ -242,6 +255,7 @@ class DVMPC(OffPolicyAlgorithm):
             "learning_starts": isinstance(args["learning_starts"], int) and args["learning_starts"] >= 0,
             "torch_threads": threads is None or (isinstance(threads, int) and threads >= 1),
             "gate_every": isinstance(args["gate_every"], int) and args["gate_every"] >= 0,
+            "gate_first": isinstance(args["gate_first"], int) and args["gate_first"] >= 1,
             "gate_episodes": isinstance(args["gate_episodes"], int) and args["gate_episodes"] >= 1,
             "gate_tolerance": args["gate_tolerance"] >= 0.0,
         }
@@ -250,9 +264,8 @@ class DVMPC(OffPolicyAlgorithm):
                 raise ValueError(
                     f"DVMPC {name}={args[name]!r} is invalid: gamma and tau in (0, 1], n_steps and batch_size "
                     "ints >= 1, beta, weight_decay, value_prior_weight, value_prior_margin, plan_conservatism and "
-                    "gate_tolerance >= 0, "
-                    "learning_starts and gate_every ints >= 0, gate_episodes an int >= 1, torch_threads None or an "
-                    "int >= 1."
+                    "gate_tolerance >= 0, learning_starts and gate_every ints >= 0, gate_first and gate_episodes ints "
+                    ">= 1, torch_threads None or an int >= 1."
                 )
 
     # ------------------------------------------------------------------ set-up
@@ -284,6 +297,20 @@ class DVMPC(OffPolicyAlgorithm):
         self.plan_states = PlanStateBuffer(self.buffer_size, int(self.policy.prediction_model.n_value))
         self._plan_rng = np.random.default_rng(self.seed)
         self._warned_positive_reward = False
+        self._check_gate_env()
+
+    def _check_gate_env(self) -> None:
+        """A gate needs an env to drive: ``gate_env``, or a copy of the training env made from its spec. Without
+        either the gate is switched off with a warning rather than failing at the first gate (it is on by default,
+        and a user's own env need not be registered)."""
+        if self.gate_every > 0 and self.gate_env is None and self.env is not None and self._training_env_spec() is None:
+            warnings.warn(
+                f"DVMPC: the actor gate (gate_every={self.gate_every}) is off: it makes its env as a copy of the training "
+                "env with gymnasium.make, and this env has no spec. Pass gate_env=<a fresh env> to gate, or gate_every=0 "
+                "to train ungated without this warning.",
+                stacklevel=3,
+            )
+            self.gate_every = 0
 
     def _reconcile_prediction_model(self, choice: str) -> None:
         """At load with an env: keep the saved prediction model if the env's is the same; otherwise do what ``choice``
@@ -589,15 +616,9 @@ class DVMPC(OffPolicyAlgorithm):
             if values:
                 self.logger.record(f"train/{key}", float(np.mean(values)))
 
-    def _training_env_spec(self) -> gym.envs.registration.EnvSpec:
-        """The training env's spec, from which the gate makes its own env; ``ValueError`` if the env has none."""
-        spec = self.env.get_attr("spec")[0] if self.env is not None else None
-        if spec is None:
-            raise ValueError(
-                f"DVMPC gate_every={self.gate_every} needs a gate_env, or a training env made by gymnasium.make (its spec "
-                "is how the gate makes its own copy); this env has no spec."
-            )
-        return spec
+    def _training_env_spec(self) -> gym.envs.registration.EnvSpec | None:
+        """The training env's spec, from which the gate makes its own env (``None`` if it has none)."""
+        return self.env.get_attr("spec")[0] if self.env is not None else None
 
     def _gate_env(self) -> gym.Env:
         """``gate_env``, or a copy of the training env: its arguments, time limit and wrappers, but not the wrappers
@@ -605,8 +626,18 @@ class DVMPC(OffPolicyAlgorithm):
         if self.gate_env is not None:
             return self.gate_env
         spec = self._training_env_spec()
+        if spec is None:
+            raise ValueError(
+                f"DVMPC gate_every={self.gate_every} needs a gate_env, or a training env made by gymnasium.make (its spec "
+                "is how the gate makes its own copy); this env has no spec."
+            )
         wrappers = tuple(w for w in spec.additional_wrappers if w.kwargs is not None)
         return gym.make(dataclasses.replace(spec, additional_wrappers=wrappers))
+
+    def gate_interval(self, last: int) -> int:
+        """Env steps from a gate at ``last`` steps to the next: ``gate_first`` from the start, then the steps so far
+        (the interval doubles), at most ``gate_every``. So the default gates at 1,000, 2,000, 4,000, 8,000, 12,000..."""
+        return min(self.gate_every, max(self.gate_first, last))
 
     def _maybe_gate(self) -> None:
         """Run the gate when ``gate_every`` env steps have passed since the last one (see :mod:`sb3_dvmpc.gate`)."""
@@ -617,17 +648,43 @@ class DVMPC(OffPolicyAlgorithm):
         elif self.gate.env is None:  # a loaded model: the env is not saved
             self.gate.env = self._gate_env()
         last = self.gate.history[-1].steps if self.gate.history else 0
-        if self.num_timesteps - last < self.gate_every:
+        if self.num_timesteps - last < self.gate_interval(last):
             return
+        steps: list[StepData] = []
+        self.gate.record = steps.append if self.gate_to_replay else None
         with th.random.fork_rng(devices=[]):  # the evaluator's construction must not move the training's generators
             np_state = np.random.get_state()
             decision = self.gate.decide(self.policy, self.num_timesteps)
             np.random.set_state(np_state)
+        self._store_gate_steps(steps)
         self.logger.record("gate/accepted", int(decision.accepted))
         self.logger.record("gate/candidate_return", decision.candidate)
         self.logger.record("gate/incumbent_return", decision.incumbent)
         self.logger.record("gate/acceptances", sum(d.accepted for d in self.gate.history))
         self.logger.record("gate/env_steps", self.gate.env_steps)
+
+    def _store_gate_steps(self, steps: list[StepData]) -> None:
+        """Append the gate's episodes to the replay buffer. The training episode they interrupt gets its last stored
+        step marked as a time-limit end, so that no n-step window runs from it into the gate's steps: its target is
+        bootstrapped from its own next observation, as at a time limit."""
+        if not steps:
+            return
+        if self.n_envs != 1:
+            if not getattr(self, "_warned_gate_replay", False):
+                warnings.warn(f"DVMPC gate_to_replay: the gate's episodes are not stored with {self.n_envs} training envs "
+                              "(the buffer's rows hold one step of every env).", stacklevel=2)  # fmt: skip
+                self._warned_gate_replay = True
+            return
+        buffer = self.replay_buffer
+        if buffer.pos > 0 or buffer.full:
+            buffer.timeouts[buffer.pos - 1] = True
+        for i, step in enumerate(steps):
+            done = step.terminated or step.truncated
+            next_obs = step.info["terminal_observation"] if done else steps[i + 1].obs
+            info = {"TimeLimit.truncated": step.truncated and not step.terminated}
+            action = self.policy.scale_action(np.asarray(step.action, dtype=np.float32))
+            buffer.add(step.obs[None], np.asarray(next_obs)[None], action[None], np.array([step.reward]), np.array([done]),
+                       [info])  # fmt: skip
 
     # ------------------------------------------------------------------ SB3 plumbing
     def learn(

@@ -9,19 +9,24 @@ the MPC acts with) drive the same episodes from the same seeded starts of a copy
 candidate is taken when its mean return is no worse than the incumbent's, and than the best accepted so far, by more
 than a tolerance. The starts are the same at every gate, so the incumbent's returns are known from when it was
 accepted and each gate costs the candidate's episodes alone; they are real env steps, counted apart from the
-training steps (:attr:`ActorGate.env_steps`) and not stored in the replay buffer. The critic itself always learns:
-only the actor waits.
+training steps (:attr:`ActorGate.env_steps`). The critic itself always learns: only the actor waits.
+
+A gated critic learns from the incumbent's data alone, and a value fitted off its actor's data is what its own plans
+exploit (the offline-RL problem): refused candidates stay bad however long the critic learns (the README's cart-pole
+section). So the gate's episodes are also handed to a ``record`` callback, by which DVMPC stores them in the replay:
+the candidate's own failures are then data the critic learns from, while the MPC that acts keeps what works.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from sb3_dvmpc.evaluation import run_episodes
+from sb3_dvmpc.evaluation import StepData, run_episodes
 from sb3_dvmpc.policies import MpcPolicy
 
 
@@ -61,6 +66,8 @@ class ActorGate:
     env_steps: int = 0
     """Env steps the gate's episodes have taken."""
     history: list[GateDecision] = field(default_factory=list)
+    record: Callable[[StepData], None] | None = None
+    """Called with every step of the gate's episodes (DVMPC stores them in its replay buffer); not pickled."""
 
     def mean_return(self, policy: MpcPolicy, theta: np.ndarray) -> float:
         """Mean return of an MPC acting with ``theta`` on the gate's starts (the evaluator's MPC, warm starts dropped)."""
@@ -68,7 +75,7 @@ class ActorGate:
             self.evaluator = policy.clone()
         self.evaluator.set_actor_parameters(theta)
         self.evaluator.reset()
-        records = run_episodes(self.evaluator, self.env, self.n_episodes, seed=self.seed)
+        records = run_episodes(self.evaluator, self.env, self.n_episodes, seed=self.seed, callback=self.record)
         self.env_steps += sum(r.length for r in records)
         return float(np.mean([r.episode_return for r in records]))
 
@@ -92,4 +99,4 @@ class ActorGate:
 
     def __getstate__(self) -> dict[str, Any]:
         # The env and the evaluator's MPC are rebuilt, not pickled; the measured returns and the history are kept.
-        return {**self.__dict__, "env": None, "evaluator": None}
+        return {**self.__dict__, "env": None, "evaluator": None, "record": None}

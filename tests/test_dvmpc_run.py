@@ -26,7 +26,8 @@ def make_env(**kwargs) -> gym.Env:
 
 @pytest.mark.parametrize("mode", ["naive", "expert", "tdmpc", "dmpc"])
 def test_learn_runs_in_every_mode(mode):
-    model = DVMPC("MpcPolicy", make_env(), policy_kwargs={"mode": mode}, **FAST)
+    # Ungated (the paper's algorithm), the MPC acts with the critic's weights after every update.
+    model = DVMPC("MpcPolicy", make_env(), policy_kwargs={"mode": mode}, gate_every=0, **FAST)
     assert isinstance(model.policy, MpcPolicy) and model.policy.mode == mode
     model.learn(60)
     assert model.num_timesteps == 60

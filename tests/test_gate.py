@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -84,8 +86,19 @@ def test_dvmpc_gates_between_evaluations_and_counts_their_steps(tmp_path) -> Non
     assert len(loaded.gate.history) == 3
 
 
+def test_gates_double_from_the_first_up_to_gate_every() -> None:
+    model = make_model(gate_every=80, gate_first=20, gate_episodes=1)
+    assert [model.gate_interval(last) for last in (0, 20, 40, 80, 160)] == [20, 20, 40, 80, 80]
+    model.learn(170)
+    assert [d.steps for d in model.gate.history] == [20, 40, 80, 160]
+    # The defaults: the first gate at 1,000 steps, then 2,000, 4,000 and every 4,000, on 10 starts.
+    default = DVMPC("MpcPolicy", make_env())
+    assert (default.gate_every, default.gate_first, default.gate_episodes) == (4000, 1000, 10)
+    assert [default.gate_interval(last) for last in (0, 1000, 2000, 4000, 8000)] == [1000, 1000, 2000, 4000, 4000]
+
+
 def test_ungated_actor_takes_every_update() -> None:
-    model = make_model()
+    model = make_model(gate_every=0)
     model.learn(40)
     np.testing.assert_array_equal(model.policy.actor_parameters.numpy(), model.policy.value_net.mpc_parameters())
     assert model.gate is None
@@ -100,16 +113,49 @@ def test_old_state_dicts_act_with_their_critic() -> None:
     np.testing.assert_array_equal(fresh.policy.actor_parameters.numpy(), model.policy.value_net.mpc_parameters())
 
 
-def test_a_gate_without_an_env_to_copy_is_refused_at_construction() -> None:
+def test_a_gate_without_an_env_to_copy_is_switched_off_with_a_warning(tmp_path) -> None:
     env = make_env().unwrapped  # no spec: gymnasium cannot make another
     env.spec = None
-    with pytest.raises(ValueError, match="gate_every=100 needs a gate_env"):
-        DVMPC("MpcPolicy", env, gate_every=100)
-    DVMPC("MpcPolicy", env, gate_every=100, gate_env=make_env())  # with its own env it is fine
+    with pytest.warns(UserWarning, match=r"gate \(gate_every=100\) is off.*no spec"):
+        model = DVMPC("MpcPolicy", env, gate_every=100, learning_starts=10, batch_size=16)
+    assert model.gate_every == 0
+    model.learn(20)  # trains ungated: the MPC takes every update
+    np.testing.assert_array_equal(model.policy.actor_parameters.numpy(), model.policy.value_net.mpc_parameters())
+    assert DVMPC("MpcPolicy", env, gate_every=100, gate_env=make_env()).gate_every == 100  # its own env: gated
+    model.save(tmp_path / "ungated.zip")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a loaded ungated model does not warn again
+        assert DVMPC.load(tmp_path / "ungated.zip", env=env).gate_every == 0
 
 
-@pytest.mark.parametrize("bad", [{"gate_every": -1}, {"gate_episodes": 0}, {"gate_tolerance": -0.1}])
+@pytest.mark.parametrize("bad", [{"gate_every": -1}, {"gate_first": 0}, {"gate_episodes": 0}, {"gate_tolerance": -0.1}])
 def test_bad_gate_arguments_are_refused(bad) -> None:
     name = next(iter(bad))
     with pytest.raises(ValueError, match=name):
         make_model(**bad)
+
+
+def test_the_gates_episodes_are_stored_in_the_replay_and_end_no_training_window() -> None:
+    model = make_model(gate_every=20, gate_first=20, gate_episodes=1, learning_starts=15)
+    model.learn(20)
+    (decision,) = model.gate.history
+    buffer = model.replay_buffer
+    # 20 training steps, then the incumbent's and the candidate's episode of STEPS steps each.
+    assert buffer.pos == 20 + 2 * STEPS and model.gate.env_steps == 2 * STEPS
+    assert buffer.timeouts[19, 0] and not buffer.dones[19, 0]  # the interrupted training episode: bootstrapped there
+    # The stored episodes are those the gate drove: their returns are the gate's, the incumbent's first.
+    incumbent, candidate = slice(20, 20 + STEPS), slice(20 + STEPS, 20 + 2 * STEPS)
+    assert buffer.rewards[incumbent, 0].sum() == pytest.approx(decision.incumbent, rel=1e-5)
+    assert buffer.rewards[candidate, 0].sum() == pytest.approx(decision.candidate, rel=1e-5)
+    np.testing.assert_array_equal(buffer.next_observations[candidate, 0][:-1], buffer.observations[candidate, 0][1:])
+    first = make_env().reset(seed=model.gate.seed)[0]  # both from the gate's seeded start
+    np.testing.assert_allclose(buffer.observations[[20, 20 + STEPS], 0], [first, first], rtol=0, atol=1e-6)
+    assert buffer.dones[20 + 2 * STEPS - 1, 0] and buffer.timeouts[20 + 2 * STEPS - 1, 0]  # the time limit ends it
+    # A window from the training step before the gate stops there: its return is that step's reward alone.
+    sample = buffer._get_samples(np.array([19]))  # (and its mirror image)
+    np.testing.assert_allclose(sample.rewards.numpy().ravel(), buffer.rewards[19, 0], rtol=1e-6)
+    np.testing.assert_allclose(sample.discounts.numpy().ravel(), model.gamma, rtol=1e-6)
+    off = make_model(gate_every=20, gate_first=20, gate_episodes=1, learning_starts=15, gate_to_replay=False)
+    off.learn(20)
+    assert off.replay_buffer.pos == 20
+

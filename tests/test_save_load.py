@@ -37,6 +37,7 @@ def trained() -> DVMPC:
         learning_starts=20,
         batch_size=16,
         seed=0,
+        gate_every=0,  # the MPC acts with the critic's weights: the save must carry both the same
         policy_kwargs={"net_arch": [16, 16], "horizon": 15, "sqp_iterations": 2},
     )
     return model.learn(60)

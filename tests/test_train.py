@@ -132,7 +132,7 @@ def test_bad_prior_arguments_raise(bad):
 
 def test_train_polyak_and_mpc_parameters_equal_torch_weights():
     tau = 0.2
-    model = make_model(tau=tau)
+    model = make_model(tau=tau, gate_every=0)  # ungated: the MPC takes the update at once
     fill_by_hand(model, 12)
     model._setup_learn(100)  # sets up the logger as learn() would
     target_before = flat_parameters(model.policy.value_target)

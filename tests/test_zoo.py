@@ -26,6 +26,7 @@ import yaml
 from huggingface_sb3 import EnvironmentName
 
 import sb3_dvmpc.zoo as zoo
+from sb3_dvmpc import DVMPC
 
 ENV = "UGV/PathTracking-v0"
 SPARSE_ENV = "UGV/PathTrackingSparse-v0"
@@ -418,8 +419,12 @@ def test_the_template_has_every_key_of_the_dvmpc_entries_and_builds(tmp_path: Pa
     assert entries[zoo.CONFIG_PACKAGES_KEY] == ["my_robot"] and set(entries) == {zoo.CONFIG_PACKAGES_KEY, "MyRobot/Task-v0"}
     entry = entries["MyRobot/Task-v0"]
     packaged = {k: v for k, v in yaml.safe_load(zoo.config_path("dvmpc").read_text()).items() if k != zoo.CONFIG_PACKAGES_KEY}
-    # Every key the packaged entries use; replay_buffer_kwargs (the mirror maps) only as a comment, for a robot with them.
-    assert set(entry) | {"replay_buffer_kwargs"} == set().union(*packaged.values())
+    # Every key the packaged entries use; replay_buffer_kwargs (the mirror maps) only as a comment, for a robot with them;
+    # and the gate, which the entries leave at DVMPC's defaults, at those defaults.
+    gate = {"gate_every", "gate_first", "gate_episodes", "gate_to_replay"}
+    assert set(entry) | {"replay_buffer_kwargs"} == set().union(*packaged.values()) | gate
+    defaults = inspect.signature(DVMPC.__init__).parameters
+    assert {k: entry[k] for k in gate} == {k: defaults[k].default for k in gate}
     assert "# replay_buffer_kwargs:" in text and "#   mirror_obs:" in text
     policy_keys = set().union(*(eval(e["policy_kwargs"], vars(rl_zoo3.exp_manager)) for e in packaged.values()))
     assert set(eval(entry["policy_kwargs"], vars(rl_zoo3.exp_manager))) == policy_keys

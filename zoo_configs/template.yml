@@ -24,6 +24,10 @@ MyRobot/Task-v0:
   weight_decay: 1.0e-5         # lambda of the L2 term lambda * ||theta||^2 in the critic's loss
   learning_starts: 100         # env steps (driven by the MPC, never random) before the first critic update
   buffer_size: 20000           # replay capacity in transitions
+  gate_every: 4000             # actor gate: the MPC takes the critic's weights only if they drive no worse (0: off)
+  gate_first: 1000             # env steps to the first gate; the interval then doubles up to gate_every
+  gate_episodes: 10            # seeded starts of each gate's evaluation (its env steps are counted apart)
+  gate_to_replay: true         # the gate's episodes are replay data too (the critic sees its candidates' plans)
   policy_kwargs: |
     dict(
         mode="tdmpc",          # tdmpc needs a differentiable reward (reward_is_differentiable); "dmpc" for a sparse one

@@ -32,6 +32,7 @@ V(theta, theta_dot) at x = x_dot = 0, and theta(t) of one evaluation episode per
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import os
@@ -53,6 +54,7 @@ from dvmpc_experiments.config import Config
 from dvmpc_experiments.hintless import without_goal
 from dvmpc_experiments.report import jsonable, table, write
 from dvmpc_experiments.runs import schedule_seconds
+from sb3_dvmpc import DVMPC, MpcPolicy
 from sb3_dvmpc.evaluation import CurveCallback, mpc_policy, run_episode
 from sb3_dvmpc.zoo import build_model, config_path
 
@@ -206,10 +208,22 @@ def write_json(path: Path, data: Any) -> None:
     tmp.replace(path)
 
 
+def package_defaults() -> dict[str, Any]:
+    """The defaults of ``DVMPC`` and ``MpcPolicy`` that a config entry may leave out (the plain values: numbers,
+    strings, None), so that a changed package default, such as the gate's, reruns the runs that relied on it."""
+    out = {}
+    for cls in (DVMPC, MpcPolicy):
+        params = inspect.signature(cls.__init__).parameters.values()
+        plain = (bool, int, float, str, type(None))
+        out[cls.__name__] = {p.name: p.default for p in params if p.default is not p.empty and isinstance(p.default, plain)}
+    return out
+
+
 def signature(learner: str, spec: dict[str, Any], env_kwargs: dict[str, Any], eval_seeds: tuple[int, ...]) -> dict:
     """What a stored run must match to be reused: the learner, its budget, curve, env and evaluation starts, the
     config entry it was built from (so that a changed config reruns it) and, for DVMPC, the prediction model it plans
-    with (so that a changed model default, such as its value input, reruns it too)."""
+    with and the package's defaults (so that a changed model or package default, such as the value input or the
+    gate, reruns it too)."""
     entry = config_entry(spec["algo"], spec["env_id"])
     sig = {"learner": learner, "budget": spec["budget"], "every": spec["every"], "env_kwargs": env_kwargs,
            "eval_seeds": list(eval_seeds), "config_entry": entry}  # fmt: skip
@@ -217,6 +231,7 @@ def signature(learner: str, spec: dict[str, Any], env_kwargs: dict[str, Any], ev
         model = entry_hyperparams(spec["algo"], spec["env_id"], spec.get("overrides", {}), env_kwargs).get(
             "policy_kwargs", {}).get("prediction_model") or gym.make(spec["env_id"], **env_kwargs).unwrapped.prediction_model()
         sig["prediction_model"] = repr(model)
+        sig["defaults"] = package_defaults()
     return {**sig, "overrides": spec["overrides"]} if spec.get("overrides") else sig
 
 

@@ -41,6 +41,9 @@ class GateDecision:
     best: float
     """The best mean return accepted so far (the start's included)."""
     accepted: bool
+    candidate_returns: list[float] = field(default_factory=list)
+    """The candidate's return from each of the gate's starts, in their order (what the mean hides: a candidate that
+    fails on one start and is faster on the others can have the better mean)."""
 
 
 @dataclass
@@ -69,15 +72,20 @@ class ActorGate:
     record: Callable[[StepData], None] | None = None
     """Called with every step of the gate's episodes (DVMPC stores them in its replay buffer); not pickled."""
 
-    def mean_return(self, policy: MpcPolicy, theta: np.ndarray) -> float:
-        """Mean return of an MPC acting with ``theta`` on the gate's starts (the evaluator's MPC, warm starts dropped)."""
+    def returns(self, policy: MpcPolicy, theta: np.ndarray) -> list[float]:
+        """Returns of an MPC acting with ``theta`` from each of the gate's starts (the evaluator's MPC, warm starts
+        dropped)."""
         if self.evaluator is None:
             self.evaluator = policy.clone()
         self.evaluator.set_actor_parameters(theta)
         self.evaluator.reset()
         records = run_episodes(self.evaluator, self.env, self.n_episodes, seed=self.seed, callback=self.record)
         self.env_steps += sum(r.length for r in records)
-        return float(np.mean([r.episode_return for r in records]))
+        return [float(r.episode_return) for r in records]
+
+    def mean_return(self, policy: MpcPolicy, theta: np.ndarray) -> float:
+        """Mean return of an MPC acting with ``theta`` on the gate's starts."""
+        return float(np.mean(self.returns(policy, theta)))
 
     def decide(self, policy: MpcPolicy, steps: int) -> GateDecision:
         """Evaluate the critic's current weights against the policy's actor weights; on acceptance, make them the
@@ -87,10 +95,11 @@ class ActorGate:
             self.best = self.incumbent
         assert self.best is not None
         theta = policy.value_net.mpc_parameters()
-        candidate = self.mean_return(policy, theta) if np.all(np.isfinite(theta)) else -np.inf
+        returns = self.returns(policy, theta) if np.all(np.isfinite(theta)) else []
+        candidate = float(np.mean(returns)) if returns else -np.inf
         slack = self.tolerance * abs(self.best)
         accepted = bool(candidate >= self.best - slack)  # the incumbent is never above the best
-        decision = GateDecision(steps, candidate, self.incumbent, self.best, accepted)
+        decision = GateDecision(steps, candidate, self.incumbent, self.best, accepted, returns)
         if accepted:
             policy.set_actor_parameters(theta)
             self.incumbent, self.best = candidate, max(self.best, candidate)

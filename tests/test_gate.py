@@ -53,6 +53,7 @@ def test_worse_weights_are_refused_and_equal_ones_taken() -> None:
     assert bad.candidate == pytest.approx(mean_return(model, spoiled, seed=7, episodes=2), abs=1e-9)
     assert bad.incumbent == pytest.approx(mean_return(model, start.numpy(), seed=7, episodes=2), abs=1e-9)
     assert bad.candidate < bad.incumbent and not bad.accepted
+    assert len(bad.candidate_returns) == 2 and np.mean(bad.candidate_returns) == pytest.approx(bad.candidate, rel=1e-12)
     assert th.equal(model.policy.actor_parameters, start)  # the MPC still acts with the start's weights
     np.testing.assert_array_equal(model.policy.solver.value_parameters, start.numpy())
     # A tolerance as large as the loss lets it through; the best stays the best accepted return.

@@ -48,18 +48,23 @@ HORIZONS: tuple[int, ...] = (5, 10, 20, 40)
 BASES: dict[str, str] = {"dense": "dvmpc_dense", "sparse": "dmpc_sparse"}
 ENV_IDS: dict[str, str] = {"dense": cartpole.DENSE_ID, "sparse": cartpole.SPARSE_ID}
 EXTRA: dict[str, str] = {
+    "dense, N = 5, gated without the gate's episodes in the replay (4 seeds)": "dvmpc_dense_gate_noreplay",
+    "dense, N = 5, DMPC": "dvmpc_dense_dmpc_gated",
+    "dense, N = 5, without the goal hint": "dvmpc_dense_nohint_gated",
+    "dense, N = 5, DMPC, without the goal hint": "dvmpc_dense_dmpc_nohint_gated",
     "dense, N = 5, DMPC, ungated": "dvmpc_dense_dmpc",
     "dense, N = 5, without the goal hint, ungated": "dvmpc_dense_nohint",
     "dense, N = 5, DMPC, without the goal hint, ungated": "dvmpc_dense_dmpc_nohint",
     "dense, N = 5, without the LQR prior, ungated": "dvmpc_dense_nolqr",
-    "sparse, N = 40, planner-state conservatism 1, ungated": "dmpc_sparse_n40_plan1",
 }
-"""Further stored runs tabulated when present: the other actor, the goal-less model, no LQR prior and the planner-state
-conservatism, each ungated (``python -m dvmpc_experiments.cartpole --variant 'dvmpc_dense_dmpc:dvmpc_dense:{"policy_kwargs":
-{"mode": "dmpc"}, "gate_every": 0}'``, ``'dvmpc_dense_nohint:dvmpc_dense:{"goal_hint": false, "gate_every": 0}'``,
+"""Further stored runs tabulated when present: the gate without its episodes in the replay (``'dvmpc_dense_gate_noreplay:
+dvmpc_dense:{"gate_to_replay": false}'``), the other actor and the goal-less model gated (``dvmpc_dense_dmpc_gated``,
+``dvmpc_dense_nohint_gated``, ``dvmpc_dense_dmpc_nohint_gated``: the ungated runs' overrides without ``gate_every``);
+and the other actor, the goal-less model and no LQR prior, each ungated (``python -m
+dvmpc_experiments.cartpole --variant 'dvmpc_dense_dmpc:dvmpc_dense:{"policy_kwargs": {"mode": "dmpc"}, "gate_every":
+0}'``, ``'dvmpc_dense_nohint:dvmpc_dense:{"goal_hint": false, "gate_every": 0}'``,
 ``dvmpc_dense_dmpc_nohint`` with both, ``'dvmpc_dense_nolqr:dvmpc_dense:{"policy_kwargs": {"value_lqr_weight": 0.0},
-"gate_every": 0}'``, ``'dmpc_sparse_n40_plan1:dmpc_sparse:{"policy_kwargs": {"horizon": 40}, "plan_conservatism":
-1.0, "gate_every": 0}'``)."""
+"gate_every": 0}'``)."""
 BEFORE: dict[str, str] = {
     "dense, N = 5": "dvmpc_dense_n5_noenergy",
     "dense, N = 5, gated": "dvmpc_dense_n5_gate_noenergy",

@@ -9,7 +9,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / ".ci" / "readme_quickstart.py"
-PRINTED = "TDMPC (np.float64(-0.279149), np.float64(0.0))\nDMPC  (np.float64(-0.652648), np.float64(0.0))\n"
+PRINTED = "TDMPC (np.float64(-0.40132), np.float64(0.0))\nDMPC  (np.float64(-1.385603), np.float64(0.0))\n"
 
 
 def load_script():
@@ -23,24 +23,24 @@ def test_the_readme_states_a_figure_for_every_printed_label() -> None:
     script = load_script()
     code, paragraph = script.sections((ROOT / "README.md").read_text(), "README.md")
     assert 'print("TDMPC"' in code and 'print("DMPC "' in code
-    assert script.stated_figures(code, paragraph, "README.md") == {"TDMPC": "-0.28", "DMPC": "-0.65"}
+    assert script.stated_figures(code, paragraph, "README.md") == {"TDMPC": "-0.40", "DMPC": "-1.39"}
 
 
 def test_the_check_compares_to_two_decimals(tmp_path: Path) -> None:
     script = load_script()
-    figures = {"TDMPC": "-0.28", "DMPC": "-0.65"}
+    figures = {"TDMPC": "-0.40", "DMPC": "-1.39"}
     means = script.printed_means(PRINTED, list(figures))
-    assert means == {"TDMPC": -0.279149, "DMPC": -0.652648}
+    assert means == {"TDMPC": -0.40132, "DMPC": -1.385603}
     assert script.check(figures, means) == []
-    assert script.check(figures, {"TDMPC": -0.62, "DMPC": -0.652648}) == [
-        "TDMPC: the README states -0.28, the quickstart printed -0.62"
+    assert script.check(figures, {"TDMPC": -0.62, "DMPC": -1.385603}) == [
+        "TDMPC: the README states -0.40, the quickstart printed -0.62"
     ]
-    assert script.check(figures, {"TDMPC": -0.28}) == ["DMPC: the quickstart printed no line 'DMPC (mean, std)'"]
+    assert script.check(figures, {"TDMPC": -0.40}) == ["DMPC: the quickstart printed no line 'DMPC (mean, std)'"]
     # As CI runs it: exit status 0 when the README agrees, 1 with the disagreement named.
     good, bad = tmp_path / "good.txt", tmp_path / "bad.txt"
     good.write_text(PRINTED)
-    bad.write_text(PRINTED.replace("-0.652648", "-2.03"))
+    bad.write_text(PRINTED.replace("-1.385603", "-2.03"))
     run = [sys.executable, str(SCRIPT), str(ROOT / "README.md"), "--check"]
     assert subprocess.run([*run, str(good)], capture_output=True, text=True).returncode == 0
     failed = subprocess.run([*run, str(bad)], capture_output=True, text=True)
-    assert failed.returncode == 1 and "DMPC: the README states -0.65, the quickstart printed -2.03" in failed.stderr
+    assert failed.returncode == 1 and "DMPC: the README states -1.39, the quickstart printed -2.03" in failed.stderr

@@ -323,7 +323,9 @@ class MpcPolicy(BasePolicy):
 
     def clone(self, mode: str | None = None, **mpc_changes: Any) -> MpcPolicy:
         """A new policy with a copy of this critic (and its target) and its own MPC, for evaluation in another mode or
-        with other MPC settings; it shares nothing with this policy, so evaluating it leaves training untouched.
+        with other MPC settings; it shares nothing with this policy, so evaluating it leaves training untouched. The
+        copy's MPC acts with this policy's actor weights (:attr:`actor_parameters`): under DVMPC's gate those are the
+        weights the gate took for the training mode, not the critic's latest.
 
         :param mode: the copy's actor mode (default: this policy's)
         :param mpc_changes: :class:`~sb3_dvmpc.mpc.settings.MpcSettings` fields that differ in the copy

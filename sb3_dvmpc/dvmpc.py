@@ -133,16 +133,16 @@ class DVMPC(OffPolicyAlgorithm):
         A training env that cannot be copied (no ``gymnasium`` spec) and no ``gate_env`` switch the gate off with a
         warning.
     :param gate_first: Env steps to the first gate (>= 1). An early gate lets the MPC take what the first data teach
-        (the UGV's TDMPC is at Expert's level after 1,000 steps); the doubling then spends the gate's episodes where
-        the critic has had more data to change.
-    :param gate_episodes: Episodes of each gate evaluation. Fewer starts cannot tell a controller that fails on some
-        starts from one that never fails (the README's cart-pole section: 3 starts let such candidates through).
+        (a value can improve on its prior within the first thousand steps); the doubling then spends the gate's
+        episodes where the critic has had more data to change.
+    :param gate_episodes: Episodes of each gate evaluation. Few starts cannot tell a controller that fails on some
+        starts from one that never fails.
     :param gate_tolerance: How far a candidate's mean return may fall below the best accepted one, as a fraction of
         its magnitude (>= 0)
     :param gate_to_replay: Store the gate's episodes in the replay buffer, so that the critic learns from its own
         candidate's plans (refused ones included) and not from the incumbent's data alone (see :mod:`sb3_dvmpc.gate`).
-        They stay counted apart from the training steps. A training run with more than one env keeps them out, with a
-        warning, since the buffer's rows hold one step of every env.
+        They stay counted apart from the training steps. A training run with more than one env keeps them out (a
+        warning at construction), since the buffer's rows hold one step of every env.
     :param gate_env: The env the gate drives (a fresh one, never the training env); ``None`` makes one with
         ``gymnasium.make`` from the training env's spec
     :param torch_threads: CPU threads torch may use during ``learn()`` (restored afterwards). The critic is tiny, so
@@ -311,6 +311,9 @@ class DVMPC(OffPolicyAlgorithm):
                 stacklevel=3,
             )
             self.gate_every = 0
+        if self.gate_every > 0 and self.gate_to_replay and self.env is not None and self.n_envs != 1:
+            warnings.warn(f"DVMPC gate_to_replay: the gate's episodes are not stored with {self.n_envs} training envs "
+                          "(the buffer's rows hold one step of every env).", stacklevel=3)  # fmt: skip
 
     def _reconcile_prediction_model(self, choice: str) -> None:
         """At load with an env: keep the saved prediction model if the env's is the same; otherwise do what ``choice``
@@ -651,7 +654,7 @@ class DVMPC(OffPolicyAlgorithm):
         if self.num_timesteps - last < self.gate_interval(last):
             return
         steps: list[StepData] = []
-        self.gate.record = steps.append if self.gate_to_replay else None
+        self.gate.record = steps.append if self.gate_to_replay and self.n_envs == 1 else None
         with th.random.fork_rng(devices=[]):  # the evaluator's construction must not move the training's generators
             np_state = np.random.get_state()
             decision = self.gate.decide(self.policy, self.num_timesteps)
@@ -664,20 +667,16 @@ class DVMPC(OffPolicyAlgorithm):
         self.logger.record("gate/env_steps", self.gate.env_steps)
 
     def _store_gate_steps(self, steps: list[StepData]) -> None:
-        """Append the gate's episodes to the replay buffer. The training episode they interrupt gets its last stored
-        step marked as a time-limit end, so that no n-step window runs from it into the gate's steps: its target is
-        bootstrapped from its own next observation, as at a time limit."""
+        """Append the gate's episodes (one env's) to the replay buffer. A training episode they interrupt gets its
+        last stored step marked as a time-limit end, so that no n-step window runs from it into the gate's steps: its
+        target is bootstrapped from its own next observation, as at a time limit (SB3's n-step buffer marks its own
+        last row so). A step that ended its episode already stops every window and keeps its flags."""
         if not steps:
-            return
-        if self.n_envs != 1:
-            if not getattr(self, "_warned_gate_replay", False):
-                warnings.warn(f"DVMPC gate_to_replay: the gate's episodes are not stored with {self.n_envs} training envs "
-                              "(the buffer's rows hold one step of every env).", stacklevel=2)  # fmt: skip
-                self._warned_gate_replay = True
             return
         buffer = self.replay_buffer
         if buffer.pos > 0 or buffer.full:
-            buffer.timeouts[buffer.pos - 1] = True
+            last = buffer.pos - 1
+            buffer.timeouts[last] = np.logical_or(buffer.timeouts[last], np.logical_not(buffer.dones[last]))
         for i, step in enumerate(steps):
             done = step.terminated or step.truncated
             next_obs = step.info["terminal_observation"] if done else steps[i + 1].obs

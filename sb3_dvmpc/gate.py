@@ -12,8 +12,8 @@ accepted and each gate costs the candidate's episodes alone; they are real env s
 training steps (:attr:`ActorGate.env_steps`). The critic itself always learns: only the actor waits.
 
 A gated critic learns from the incumbent's data alone, and a value fitted off its actor's data is what its own plans
-exploit (the offline-RL problem): refused candidates stay bad however long the critic learns (the README's cart-pole
-section). So the gate's episodes are also handed to a ``record`` callback, by which DVMPC stores them in the replay:
+exploit (the offline-RL problem): refused candidates then stay bad however long the critic learns. So the gate's
+episodes are also handed to a ``record`` callback, by which DVMPC stores them in the replay:
 the candidate's own failures are then data the critic learns from, while the MPC that acts keeps what works.
 """
 

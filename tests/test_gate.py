@@ -160,3 +160,25 @@ def test_the_gates_episodes_are_stored_in_the_replay_and_end_no_training_window(
     off.learn(20)
     assert off.replay_buffer.pos == 20
 
+
+
+def test_a_training_step_that_ended_its_episode_keeps_its_flags_at_a_gate() -> None:
+    model = make_model(gate_every=20, gate_first=20, gate_episodes=1, learning_starts=15)
+    model.learn(20)  # sets the buffer up; then a terminal step as the last stored one
+    buffer = model.replay_buffer
+    buffer.dones[buffer.pos - 1], buffer.timeouts[buffer.pos - 1] = True, False
+    last, steps = buffer.pos - 1, []
+    run_episodes(model.policy.clone(), make_env(), 1, seed=3, callback=steps.append)
+    model._store_gate_steps(steps)
+    assert buffer.dones[last, 0] and not buffer.timeouts[last, 0]  # still a termination: not bootstrapped
+    assert buffer.pos == last + 1 + STEPS
+
+
+def test_several_training_envs_keep_the_gates_episodes_out_with_a_warning() -> None:
+    from stable_baselines3.common.env_util import make_vec_env
+
+    with pytest.warns(UserWarning, match="gate_to_replay: the gate's episodes are not stored with 2 training envs"):
+        model = DVMPC("MpcPolicy", make_vec_env(make_env, n_envs=2), gate_every=20, gate_first=20, gate_episodes=1,
+                      learning_starts=15, batch_size=16)  # fmt: skip
+    model.learn(40)
+    assert model.gate.history and model.replay_buffer.pos == 20  # 40 steps in rows of two envs, no gate steps

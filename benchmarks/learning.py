@@ -17,6 +17,7 @@ Examples (the presets set reward, tau, steps and modes; ``--algo``/``--policy``/
     python benchmarks/learning.py target4 --env init_lateral=0.2 --tag t4_narrow   # training starts only
     python benchmarks/learning.py target4 --algo action_noise_std=0.1 --tag t4_noise  # Gaussian exploration noise
     python benchmarks/learning.py target2 --no-goal-hint --tag t2_no_hint  # the model without value_input_goal
+    python benchmarks/learning.py target2 --eval-paths figure_eight random --n-spread 4 --tag t2_unseen  # unseen paths
 
 Knob values are parsed as Python literals (``net_arch=[64,64]``, ``mode='dmpc'``).
 """
@@ -45,6 +46,7 @@ from dvmpc_experiments.hintless import without_goal
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.evaluation import CurveCallback
 from sb3_dvmpc.policies import DEFAULT_HORIZON
+from ugv_envs.paths import PATH_NAMES
 
 RESULTS = Path(__file__).resolve().parent / "results" / "learning.json"
 
@@ -97,7 +99,7 @@ def curve_callback(cfg: dict[str, Any], seed: int = 0) -> CurveCallback:
 
     def point(model: DVMPC) -> dict[str, Any]:
         policy = eval_copy(model, cfg["controllers"][0], cfg["eval"])
-        res = evaluate(policy, eval_episodes(0), cfg["reward"], cfg["tau"])
+        res = evaluate(policy, eval_episodes(0, cfg["eval_paths"]), cfg["reward"], cfg["tau"])
         if cfg.get("save_dir"):  # the model at every curve point too, for benchmarks/diagnose.py --compare
             model.save(Path(cfg["save_dir"]) / f"{cfg['tag']}_seed{seed}_{model.num_timesteps}.zip")
         return {"returns": [r["return"] for r in res]}
@@ -131,7 +133,7 @@ def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
         algo["action_noise"] = NormalActionNoise(np.zeros(n_act), noise_std * np.ones(n_act))
     model = DVMPC("MpcPolicy", env, seed=seed, policy_kwargs=policy_kwargs, **algo)
     curve = curve_callback(cfg, seed)
-    episodes = eval_episodes(cfg["n_spread"])
+    episodes = eval_episodes(cfg["n_spread"], cfg["eval_paths"])
     untrained = {}
     if cfg["untrained"]:
         # The control for what learning adds: the same controllers on the initial (untrained) value, at the first
@@ -183,7 +185,7 @@ def baselines(cfg: dict[str, Any]) -> dict[str, Any]:
     The sparse reward is not differentiable: there the baselines plan with the dense reward and are judged on the
     sparse one."""
     th.set_num_threads(1)
-    episodes = eval_episodes(cfg["n_spread"])
+    episodes = eval_episodes(cfg["n_spread"], cfg["eval_paths"])
     out: dict[str, Any] = {}
     for tau in cfg["eval_taus"]:
         runs = [("naive", {}), ("expert", {})] + [("naive", solver_of(cfg, c)) for c in cfg["controllers"]]
@@ -197,8 +199,8 @@ def baselines(cfg: dict[str, Any]) -> dict[str, Any]:
 def summarise(cfg: dict[str, Any], runs: list[dict[str, Any]], base: dict[str, Any]) -> dict[str, Any]:
     """Scores and returns as mean / std / per seed."""
     summary: dict[str, Any] = {"controllers": {}}
-    episodes = [e.name for e in eval_episodes(cfg["n_spread"])]
-    n_fixed = len(EVAL_PATHS)
+    episodes = [e.name for e in eval_episodes(cfg["n_spread"], cfg["eval_paths"])]
+    n_fixed = sum(e.seed is None for e in eval_episodes(cfg["n_spread"], cfg["eval_paths"]))  # they come first
     for controller in cfg["controllers"]:
         for tau in cfg["eval_taus"]:
             key = f"{controller['name']}@{tau}"
@@ -243,7 +245,7 @@ def summarise(cfg: dict[str, Any], runs: list[dict[str, Any]], base: dict[str, A
 
 def print_table(tag: str, cfg: dict[str, Any], summary: dict[str, Any], base: dict[str, Any]) -> None:
     episodes = [e.name.replace("tight_turn", "tight").replace("straight", "str").replace("/spread", "/s") for e in
-                eval_episodes(cfg["n_spread"])]  # fmt: skip
+                eval_episodes(cfg["n_spread"], cfg["eval_paths"])]  # fmt: skip
     print(f"\n== {tag}: reward={cfg['reward']} tau={cfg['tau']} steps={cfg['steps']} train_mode={cfg['train_mode']} "
           f"seeds={cfg['seeds']}")  # fmt: skip
     print(f"   algo={cfg['algo']} policy={cfg['policy']} eval={cfg['eval']} train env={cfg.get('env', {})}")
@@ -282,6 +284,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--eval", nargs="*", help="MPC settings for every evaluation controller, key=value")
     parser.add_argument("--controllers", default=None, help='JSON list, e.g. \'[{"name": "t", "mode": "tdmpc"}]\'')
     parser.add_argument("--n-spread", type=int, default=2, help="seeded spread starts per evaluation path")
+    parser.add_argument("--eval-paths", nargs="+", default=list(EVAL_PATHS), choices=PATH_NAMES,
+                        help="evaluation paths (default: the evaluation set's); 'random' adds paths training never drew")
     parser.add_argument("--curve-every", type=int, default=0, help="curve point every this many steps (0: none)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--tag", default=None, help="name of this run in learning.json (default: the preset)")
@@ -303,6 +307,7 @@ def main(argv: list[str] | None = None) -> None:
         eval=parse_knobs(args.eval),
         env=parse_knobs(args.env),
         n_spread=args.n_spread,
+        eval_paths=args.eval_paths,
         curve_every=args.curve_every,
         save_dir=args.save_dir,
         untrained=not args.no_untrained,

@@ -15,7 +15,7 @@ import yaml
 from stable_baselines3.common.vec_env import VecNormalize
 
 from dvmpc_experiments.config import TAUS, make_config
-from dvmpc_experiments.evaluation import episode_scores, episode_summary
+from dvmpc_experiments.evaluation import episode_scores, episode_summary, eval_episodes, make_eval_env
 from dvmpc_experiments.mismatch import heading_wraps
 from dvmpc_experiments.runs import build_model_free, schedule_seconds
 from dvmpc_experiments.sample_efficiency import first_reach, thresholds
@@ -48,6 +48,24 @@ def test_episode_summary_and_score_by_hand() -> None:
     assert s["tracking_rmse"] == pytest.approx(math.sqrt((0.01 + 0.25) / 2))
     scores = episode_scores([{"return": -2.0}, {"return": -1.0}], [{"return": -4.0}] * 2, [{"return": -2.0}] * 2)
     np.testing.assert_allclose(scores, [1.0, 1.5])
+
+
+def test_random_evaluation_paths_are_seeded_and_not_the_training_paths() -> None:
+    episodes = eval_episodes(1, ("curves", "random"))
+    assert [e.name for e in episodes] == ["curves", "curves/spread0", "random/spread0", "random/spread1"]
+
+    def reference(episode, seed):  # the reference of the first steps after a seeded reset
+        env = make_eval_env(episode)
+        env.reset(seed=seed)
+        path = env.unwrapped.reference
+        env.close()
+        return np.array([path.pose(t) for t in np.linspace(0.0, 10.0, 21)])
+
+    first, again, second = (reference(e, e.seed) for e in (episodes[2], episodes[2], episodes[3]))
+    np.testing.assert_array_equal(first, again)  # the same path on every run
+    assert not np.allclose(first, second)
+    for training_seed in range(5):  # training seeds its env with small integers
+        assert not np.allclose(first, reference(episodes[2], training_seed))
 
 
 def test_the_full_protocol_is_the_issues() -> None:

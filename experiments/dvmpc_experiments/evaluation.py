@@ -51,9 +51,11 @@ class EvalEpisode:
 
 
 def eval_episodes(n_spread: int = 2, paths: Sequence[str] = EVAL_PATHS) -> list[EvalEpisode]:
-    """The fixed start of every path, then ``n_spread`` seeded spread starts per path."""
-    fixed = [EvalEpisode(p) for p in paths]
-    spread = [EvalEpisode(p, SPREAD_SEED_BASE + i) for p in paths for i in range(n_spread)]
+    """The fixed start of every path, then ``n_spread`` seeded spread starts per path. A ``"random"`` path has no
+    fixed start (its path is drawn at reset): it gets ``n_spread + 1`` seeded episodes, each a path and start drawn
+    from its seed, which training (seeded with small integers) never draws."""
+    fixed = [EvalEpisode(p) for p in paths if p != "random"]
+    spread = [EvalEpisode(p, SPREAD_SEED_BASE + i) for p in paths for i in range(n_spread + (p == "random"))]
     return fixed + spread
 
 

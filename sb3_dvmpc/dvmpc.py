@@ -24,7 +24,7 @@ from stable_baselines3.common.utils import polyak_update, safe_mean
 from sb3_dvmpc.buffers import PlanStateBuffer, SymmetricNStepReplayBuffer
 from sb3_dvmpc.evaluation import StepData
 from sb3_dvmpc.gate import ActorGate
-from sb3_dvmpc.mpc.interface import check_prediction_model
+from sb3_dvmpc.mpc.interface import ModelView, check_prediction_model
 from sb3_dvmpc.policies import MpcPolicy
 
 SelfDVMPC = TypeVar("SelfDVMPC", bound="DVMPC")
@@ -278,11 +278,11 @@ class DVMPC(OffPolicyAlgorithm):
         self._complete_policy_kwargs()
         if self.replay_buffer_class is None:
             self.replay_buffer_class = SymmetricNStepReplayBuffer
-            model = self.policy_kwargs["prediction_model"]
+            model = ModelView(self.policy_kwargs["prediction_model"])
             defaults: dict[str, Any] = {"n_steps": self.n_steps, "gamma": self.gamma}
-            if self.mirror and hasattr(model, "mirror_obs"):
+            if self.mirror and model.mirror_obs is not None:
                 defaults["mirror_obs"] = model.mirror_obs
-                defaults["mirror_action"] = getattr(model, "mirror_action", None)
+                defaults["mirror_action"] = model.mirror_action
             self.replay_buffer_kwargs = {**defaults, **self.replay_buffer_kwargs}
         elif issubclass(self.replay_buffer_class, NStepReplayBuffer):
             self.replay_buffer_kwargs = {"n_steps": self.n_steps, "gamma": self.gamma, **self.replay_buffer_kwargs}
@@ -344,7 +344,7 @@ class DVMPC(OffPolicyAlgorithm):
         DMPC without the reward term (the mode DVMPC picks for such a model), with a warning."""
         kwargs = self.policy_kwargs
         mode, weight = kwargs.get("mode", "tdmpc"), kwargs.get("reward_weight", 0.0)
-        if getattr(model, "reward_is_differentiable", True) or (mode == "dmpc" and weight == 0) or mode == "expert":
+        if ModelView(model).reward_is_differentiable or (mode == "dmpc" and weight == 0) or mode == "expert":
             return
         warnings.warn(
             f"DVMPC.load: the saved mode {mode!r} (reward_weight={weight}) puts the reward into the cost, but the env's "
@@ -378,7 +378,7 @@ class DVMPC(OffPolicyAlgorithm):
         model = self.policy_kwargs["prediction_model"]
         check_prediction_model(model)  # before its members are read here: a missing one is named, not an AttributeError
         # TDMPC needs the reward in its cost; a sparse (non-differentiable) reward leaves DMPC, the paper's choice.
-        self.policy_kwargs.setdefault("mode", "tdmpc" if model.reward_is_differentiable else "dmpc")
+        self.policy_kwargs.setdefault("mode", "tdmpc" if ModelView(model).reward_is_differentiable else "dmpc")
 
     # ------------------------------------------------------------------ acting
     def _sample_action(

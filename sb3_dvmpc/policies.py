@@ -24,7 +24,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_dvmpc.mpc.goal import derive_value_goal
-from sb3_dvmpc.mpc.interface import PredictionModel, check_prediction_model
+from sb3_dvmpc.mpc.interface import ModelView, PredictionModel, check_prediction_model, model_name
 from sb3_dvmpc.mpc.lqr import lqr_envelope
 from sb3_dvmpc.mpc.result import MpcResult
 from sb3_dvmpc.mpc.settings import MpcSettings
@@ -104,7 +104,7 @@ def parse_net_arch(net_arch: Any) -> tuple[int, ...]:
 
 def _floats_or_model(given: Any, model: PredictionModel, attribute: str) -> tuple[float, ...] | None:
     """``given`` as floats, else the prediction model's optional ``attribute`` (a value-net hint), else ``None``."""
-    values = given if given is not None else getattr(model, attribute, None)
+    values = given if given is not None else getattr(ModelView(model), attribute)
     return None if values is None else tuple(float(v) for v in values)
 
 
@@ -112,7 +112,7 @@ def _derived_goal(model: PredictionModel, scale: tuple[float, ...] | None) -> tu
     """The value's goal of a model that names none, from its reward (:mod:`sb3_dvmpc.mpc.goal`), with a warning that
     says what was derived, or that nothing could be (the value is then centred at the origin of its input)."""
     goal = derive_value_goal(model, None if scale is None else np.asarray(scale))
-    name = type(model).__name__
+    name = model_name(model)
     if goal is None:
         warnings.warn(
             f"{name} names no value_input_goal and its goal cannot be derived from its reward (not differentiable): "
@@ -224,6 +224,7 @@ class MpcPolicy(BasePolicy):
         )
         _check_arguments(observation_space, action_space, prediction_model, mpc_kwargs)
         self.prediction_model = prediction_model
+        self._model = ModelView(prediction_model)  # the optional members resolved (sb3_dvmpc.mpc.interface)
         # The learned value carries what lies beyond a short horizon (README, the horizon study).
         self.mpc_kwargs = {"horizon": min(DEFAULT_HORIZON, int(prediction_model.max_horizon)), **mpc_kwargs}
         # MpcSettings validates the mode and the settings, MpcSolver the horizon against the model.
@@ -238,7 +239,7 @@ class MpcPolicy(BasePolicy):
         self.value_input_offset = _floats_or_model(value_input_offset, prediction_model, "value_input_goal")
         named = self.value_input_offset is not None
         if not named:
-            self.value_input_offset = _derived_goal(prediction_model, self.value_input_scale)
+            self.value_input_offset = _derived_goal(self._model, self.value_input_scale)
         self.value_goal_derived = not named and self.value_input_offset is not None
         """True if the value's goal was derived from the reward (DVMPC then saves it, so that a load does not
         derive it again)."""
@@ -255,7 +256,7 @@ class MpcPolicy(BasePolicy):
         # The weights the MPC acts with (the MPC parameter order), saved with the policy: the critic's after every
         # update, unless DVMPC gates the updates; then the last accepted ones.
         self.register_buffer("actor_parameters", th.as_tensor(self.value_net.mpc_parameters()))
-        self.solver = MpcSolver(prediction_model, self.settings, self.value_spec)
+        self.solver = MpcSolver(self._model, self.settings, self.value_spec)
         self._obs_low = np.asarray(observation_space.low, dtype=np.float64)
         self._obs_high = np.asarray(observation_space.high, dtype=np.float64)
         self._obs_bounded = bool(np.isfinite(self._obs_low).any() or np.isfinite(self._obs_high).any())
@@ -286,7 +287,7 @@ class MpcPolicy(BasePolicy):
         """The LQR prior's envelope matrix (:mod:`sb3_dvmpc.mpc.lqr`), or ``None`` when ``value_lqr_weight`` is 0."""
         if self.value_lqr_weight == 0:
             return None
-        m = self.prediction_model
+        m = self._model
         scale = np.ones(m.n_value) if self.value_input_scale is None else np.asarray(self.value_input_scale)
         return lqr_envelope(m, np.asarray(self.value_input_offset), scale, self.settings.gamma, self.value_lqr_weight,
                             self.settings.input_weight)  # fmt: skip
@@ -376,7 +377,7 @@ class MpcPolicy(BasePolicy):
 
     def value_input(self, obs: th.Tensor | np.ndarray) -> th.Tensor | np.ndarray:
         """The critic's input ``(..., n_value)`` of observations ``(..., obs_dim)``."""
-        return self.prediction_model.value_input_from_obs(obs)
+        return self._model.value_input_from_obs(obs)
 
     def predict_value(self, obs: np.ndarray | th.Tensor, target: bool = False) -> th.Tensor:
         """``V(s)`` (or the target's ``V'(s)``) of observations ``(..., obs_dim)``, as a tensor ``(...,)``.
@@ -410,7 +411,7 @@ class MpcPolicy(BasePolicy):
         out = []
         for row, result in zip(obs, self.last_results, strict=True):
             if result.success:
-                _, ref = self.prediction_model.split_observation(row, self.settings.horizon)  # (N+1, nr)
+                _, ref = self._model.split_observation(row, self.settings.horizon)  # (N+1, nr)
                 s = self._value_input_fn(result.x_plan[stages].T, np.asarray(ref)[stages].T)  # (n_value, K), broadcast
                 out.append(np.asarray(s).T)
         return out

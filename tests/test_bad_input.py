@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import warnings
 
+import casadi as ca
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -62,13 +63,22 @@ def test_net_arch_is_checked_at_construction() -> None:
 
 
 # --------------------------------------------------------------------------------------- the prediction model
-class NoRewardFlag(DoubleIntegrator):
-    """A model that lacks ``reward_is_differentiable``."""
+class NoObservationMap(DoubleIntegrator):
+    """A model that lacks the required ``observation_function``."""
 
-    def __getattribute__(self, name: str):
-        if name == "reward_is_differentiable":
-            raise AttributeError(name)
-        return super().__getattribute__(name)
+    observation_function = None
+
+
+class ObservationRefTooShort(DoubleIntegrator):
+    def observation_function(self, horizon):
+        obs = ca.SX.sym("obs", 2)
+        return ca.Function("split", [obs], [obs, ca.SX.zeros(1, horizon)])  # N columns, not N + 1
+
+
+class ActionOfWrongInput(DoubleIntegrator):
+    def action_function(self):
+        x0, u0 = ca.SX.sym("x0", 2), ca.SX.sym("u0", 2)
+        return ca.Function("action", [x0, u0], [u0[0]])
 
 
 class WrongNx(DoubleIntegrator):
@@ -99,8 +109,22 @@ def double_integrator_env() -> gym.Env:
 
 
 def test_a_missing_member_is_named_by_dvmpc() -> None:
-    with pytest.raises(TypeError, match=r"NoRewardFlag is not a PredictionModel: it lacks \['reward_is_differentiable'\]"):
-        DVMPC("MpcPolicy", double_integrator_env(), policy_kwargs={"prediction_model": NoRewardFlag()})
+    with pytest.raises(TypeError, match=r"NoObservationMap is not a PredictionModel: it lacks \['observation_function'\]"):
+        DVMPC("MpcPolicy", double_integrator_env(), policy_kwargs={"prediction_model": NoObservationMap()})
+
+
+def test_an_optional_member_is_named_by_the_mode_that_needs_it() -> None:
+    from sb3_dvmpc.mpc import MpcSettings, MpcSolver
+
+    class NoExpert(DoubleIntegrator):
+        tracking_error = None
+        dynamics = None
+
+    with pytest.raises(TypeError, match=r"NoExpert lacks \['tracking_error'\], which mode='expert' needs"):
+        MpcSolver(NoExpert(), MpcSettings(mode="expert", horizon=5))
+    with pytest.raises(TypeError, match=r"NoExpert lacks \['dynamics'\], which mode='dmpc' with value_stage='lie'"):
+        DVMPC("MpcPolicy", double_integrator_env(), policy_kwargs={"prediction_model": NoExpert(), "mode": "dmpc",
+                                                                     "value_stage": "lie"})  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -110,6 +134,9 @@ def test_a_missing_member_is_named_by_dvmpc() -> None:
         (ValuePastNx(), r"ValuePastNx.value_input\(x \(2,\), ref \(1,\)\) failed on CasADi symbols.*out of bounds"),
         (WrongNValue(), r"WrongNValue.value_input\(x, ref\) has 2 entries, but WrongNValue.n_value=3"),
         (WrongBounds(), r"WrongBounds.bounds\(\) gives u_lb of 2 entries; expected 1"),
+        (ObservationRefTooShort(), r"observation_function\(1\) has inputs \[\(2, 1\)\] and outputs \[\(2, 1\), \(1, 1\)\]; "
+                                   r"expected inputs \[any\] and outputs \[\(2, 1\), \(1, 2\)\]"),
+        (ActionOfWrongInput(), r"ActionOfWrongInput.action_function\(\) has inputs \[\(2, 1\), \(2, 1\)\]"),
     ],
 )
 def test_inconsistent_sizes_are_named(model, message) -> None:

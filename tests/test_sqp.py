@@ -73,14 +73,12 @@ class DoubleIntegrator:
         x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
         return ca.Function("F", [x, u], [ca.vertcat(x[0] + self.dt * x[1] + 0.5 * self.dt**2 * u[0], x[1] + self.dt * u[0])])
 
-    def split_observation(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
-        return np.asarray(obs, dtype=float), np.zeros((horizon + 1, 1))
+    def observation_function(self, horizon: int) -> ca.Function:
+        obs = ca.SX.sym("obs", 2)
+        return ca.Function("split", [obs], [obs, ca.SX.zeros(1, horizon + 1)])
 
     def value_input(self, x: ca.SX, ref: ca.SX) -> ca.SX:
         return x
-
-    def value_input_from_obs(self, obs: Any) -> Any:
-        return obs
 
     def reward(self, x: ca.SX, u: ca.SX, ref: ca.SX) -> ca.SX:
         return -(x[0] ** 2)
@@ -94,14 +92,9 @@ class DoubleIntegrator:
     def bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return -1e3 * np.ones(2), 1e3 * np.ones(2), -1e3 * np.ones(1), 1e3 * np.ones(1)
 
-    def action_from_plan(self, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
-        return np.asarray(u0, dtype=float)
-
-    def safe_action(self, x0: np.ndarray) -> np.ndarray:
-        return np.zeros(1)
-
-    def shift_state(self, x: np.ndarray, obs_prev: np.ndarray, obs_next: np.ndarray) -> np.ndarray:
-        return x
+    def action_function(self) -> ca.Function:
+        x0, u0 = ca.SX.sym("x0", 2), ca.SX.sym("u0", 1)
+        return ca.Function("action", [x0, u0], [u0])
 
 
 def _riccati_first_input(model: DoubleIntegrator, x0: np.ndarray, n: int) -> np.ndarray:
@@ -313,34 +306,37 @@ def test_a_failed_warm_step_falls_back_to_the_shifted_plan() -> None:
     np.testing.assert_allclose(result.action, solver.model.action_from_plan(x0, result.u_plan[0]), atol=1e-12)
 
 
-class _NumpyOnlyModel(UGVPredictionModel):
-    """The UGV model without its CasADi fast path: the solver takes the generic route through the numpy maps."""
+class _CasadiOnlyModel(UGVPredictionModel):
+    """The UGV model without its numpy forms: the solver's view derives them from the CasADi maps."""
 
-    observation_function = None
-    shift_function = None
-    action_function = None
+    split_observation = None
+    action_from_plan = None
+    value_input_from_obs = None
+    shift_state = None
 
 
-@pytest.mark.parametrize("mode", ["naive", "dmpc"])
-def test_the_fused_fast_path_matches_the_numpy_path(mode: str) -> None:
-    fast = _solver(mode)
-    generic = MpcSolver(_NumpyOnlyModel(), MpcSettings(mode=mode), SPEC)
-    generic.set_value_parameters(_theta())
+@pytest.mark.parametrize("mode", ["tdmpc", "dmpc"])
+def test_a_model_without_numpy_forms_plans_and_falls_back_as_the_full_one(mode: str) -> None:
+    full, bare = _solver(mode), MpcSolver(_CasadiOnlyModel(), MpcSettings(mode=mode), SPEC)
+    bare.set_value_parameters(_theta())
     env = _env(path="curves", tau=0.6)
     obs, _ = env.reset(seed=0)
     for k in range(25):
-        a, b = fast.step(obs, episode_start=k == 0), generic.step(obs, episode_start=k == 0)
+        a, b = full.step(obs, episode_start=k == 0), bare.step(obs, episode_start=k == 0)
         assert a.success and a.warm_started == (k > 0)
         assert (a.warm_started, a.iterations, a.success) == (b.warm_started, b.iterations, b.success)
-        np.testing.assert_allclose(a.action, b.action, atol=1e-9)
-        np.testing.assert_allclose(a.x_plan, b.x_plan, atol=1e-9)
-        np.testing.assert_allclose(a.u_plan, b.u_plan, atol=1e-9)
+        np.testing.assert_array_equal(a.action, b.action)
+        np.testing.assert_array_equal(a.u_plan, b.u_plan)
         obs, *_ = env.step(a.action)
-    assert fast._steps[mode].prepare_fn is not None and generic._steps[mode].prepare_fn is None
+    for solver in (full, bare):  # a poisoned weight: the shifted plan's action, through the derived numpy map too
+        solver._steps[mode].theta[0] = np.nan
+    a, b = full.step(obs), bare.step(obs)
+    assert not a.success and not b.success and a.warm_started and b.warm_started
+    np.testing.assert_allclose(a.action, b.action, atol=1e-12)
     other, _ = _env(path="random").reset(seed=5)
-    assert not fast.step(other).warm_started and not generic.step(other).warm_started
+    assert not full.step(other).warm_started and not bare.step(other).warm_started
     with pytest.raises(ValueError, match="shape"):
-        fast.step(obs[:-3])
+        bare.step(obs[:-3])
 
 
 # ---- modes, settings, QP solvers ---------------------------------------------------------------------------------

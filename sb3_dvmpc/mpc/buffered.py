@@ -59,15 +59,15 @@ class StepFunction:
     first ``nw`` entries are the contiguous ``w`` the function reads, and ``xs``/``us`` are views of its states and
     inputs, so the warm start is shifted and the result read without reshuffling.
 
-    With a ``prepare`` function (the model's fast path, see :func:`~sb3_dvmpc.mpc.transcription.build_prepare_function`)
-    its results are bound to this object's ``z``, ``x0`` and ``ref``: one call splits the observation, shifts the warm
-    start, checks it and writes the initial guess in place.
+    The ``prepare`` function (:func:`~sb3_dvmpc.mpc.transcription.build_prepare_function`) has its results bound to
+    this object's ``z``, ``x0`` and ``ref``: one call splits the observation, shifts the warm start, checks it and
+    writes the initial guess in place. The step function's ``action`` output is the plan's env action.
     """
 
     FEAS_TOL: float = 1e-5
     """Largest constraint violation of a QP step that counts as solved (scaled as in the step function's output)."""
 
-    def __init__(self, fn: ca.Function, n: int, nx: int, nu: int, prepare: ca.Function | None = None) -> None:
+    def __init__(self, fn: ca.Function, n: int, nx: int, nu: int, prepare: ca.Function) -> None:
         self.fn = fn
         self.z = np.zeros((n + 1, nx + nu))
         self.w = self.z.reshape(-1)[: n * (nx + nu) + nx]  # a view: z is C-contiguous
@@ -79,14 +79,13 @@ class StepFunction:
         self._called = False
         self.w_next, self.cost, self.violation = self.outs["w_next"], self.outs["cost"], self.outs["violation"]
         self.x_tail, self.finite = self.outs["x_tail"], self.outs["finite"]
-        self.action: np.ndarray | None = self.outs.get("action")
+        self.action = self.outs["action"]
         self.prepare_fn = prepare
-        if prepare is not None:
-            # Inputs: the observation, then the warm start (previous observation, plan, appended state, a 0/1 flag).
-            self.p_obs, self.p_obs_prev, self.p_z, self.p_tail, self.p_has = (np.zeros(prepare.nnz_in(i)) for i in range(5))
-            self.p_warm = np.zeros(1)
-            p_args = (self.p_obs, self.p_obs_prev, self.p_z, self.p_tail, self.p_has)
-            self._pbuf, self._peval = bind(prepare, p_args, (self.z.reshape(-1), self.x0, self.ref, self.p_warm))
+        # Inputs: the observation, then the warm start (previous observation, plan, appended state, a 0/1 flag).
+        self.p_obs, self.p_obs_prev, self.p_z, self.p_tail, self.p_has = (np.zeros(prepare.nnz_in(i)) for i in range(5))
+        self.p_warm = np.zeros(1)
+        p_args = (self.p_obs, self.p_obs_prev, self.p_z, self.p_tail, self.p_has)
+        self._pbuf, self._peval = bind(prepare, p_args, (self.z.reshape(-1), self.x0, self.ref, self.p_warm))
 
     def prepare(self, obs: np.ndarray, warm: WarmStart | None) -> bool:
         """Write the initial guess for ``obs`` (the shifted warm start if consistent, else the cold guess), ``x0``
@@ -127,5 +126,5 @@ class StepFunction:
         return "solved"
 
     def _exactly_finite(self) -> bool:
-        arrays = (self.cost, self.w_next, self.x_tail) + (() if self.action is None else (self.action,))
+        arrays = (self.cost, self.w_next, self.x_tail, self.action)
         return all(bool(np.isfinite(a).all()) for a in arrays)

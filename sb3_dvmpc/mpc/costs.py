@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .interface import PredictionModel
+from .interface import ModelView, PredictionModel
 from .settings import VALUE_MODES, MpcSettings
 from .value import ValueSpec, casadi_value_expr, casadi_value_hessian, casadi_value_oracle
 
@@ -64,7 +64,13 @@ def value_curvature(settings: MpcSettings, value_spec: ValueSpec | None) -> str:
 
 
 def check_mode(model: PredictionModel, settings: MpcSettings, value_spec: ValueSpec | None) -> None:
-    """Raise ``ValueError`` if ``settings.mode`` cannot be built for this model and value."""
+    """Raise ``ValueError`` if ``settings.mode`` cannot be built for this model and value, or ``TypeError`` naming the
+    optional members it needs that the model lacks (Expert's cost, the Lie stage's continuous dynamics)."""
+    model = ModelView(model)
+    if settings.mode == "expert":
+        model.require(("tracking_error", "expert_weights"), "mode='expert'")
+    if settings.mode == "dmpc" and settings.value_stage == "lie":
+        model.require(("dynamics",), "mode='dmpc' with value_stage='lie'")
     if needs_reward(settings) and not model.reward_is_differentiable:
         raise ValueError(
             f"mode={settings.mode!r} (reward_weight={settings.reward_weight}) puts the reward into the cost, but this "
@@ -96,7 +102,7 @@ class _Terms:
 
 
 def _reward_terms(model: PredictionModel, x: ca.SX, u: ca.SX, ref: ca.SX, weight: ca.SX, terms: _Terms) -> None:
-    rho = model.reward_residuals(x, u, ref) if hasattr(model, "reward_residuals") else None
+    rho = ModelView(model).reward_residuals(x, u, ref)
     if rho is not None:
         terms.residuals.append(ca.sqrt(weight) * rho)
     else:
@@ -124,7 +130,7 @@ class CostBuilder:
 
     def __init__(self, model: PredictionModel, settings: MpcSettings, value_spec: ValueSpec | None) -> None:
         check_mode(model, settings, value_spec)
-        self.model = model
+        self.model = ModelView(model)
         self.settings = settings
         self.value_spec = value_spec
         self.uses_value = settings.mode in VALUE_MODES

@@ -20,7 +20,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .interface import PredictionModel
+from .interface import ModelView, PredictionModel
 
 REWARD_SLACK: float = 1e-10
 """How far below the best reward (relative to ``1 + |r*|``) the tie-break may go: the tie-break changes no reward."""
@@ -55,7 +55,7 @@ def derive_value_goal(model: PredictionModel, scale: np.ndarray | None = None, n
     :param n_starts: ipopt starts, drawn uniformly within the (clipped) bounds
     :param seed: seed of the starts
     """
-    if not model.reward_is_differentiable:
+    if not ModelView(model).reward_is_differentiable:
         return None
     scale = np.ones(model.n_value) if scale is None else np.asarray(scale, dtype=float)
     solver, tie, value_input = _problems(model, scale)

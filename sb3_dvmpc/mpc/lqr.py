@@ -31,7 +31,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .interface import PredictionModel
+from .interface import ModelView, PredictionModel, model_name
 
 LQR_INPUT_RIDGE: float = 1e-3
 """Added to the LQR's input weight ``R`` (reward units per input unit squared): a reward that does not weigh the input
@@ -53,7 +53,7 @@ def goal_equilibrium(model: PredictionModel, goal: np.ndarray, scale: np.ndarray
     z = np.array(sol["x"]).ravel()
     if not solver.stats()["success"] or float(sol["f"]) > 1e-10:
         raise ValueError(
-            f"{type(model).__name__} has no equilibrium F(x, u) = x whose value input is the goal {tuple(goal)} (the "
+            f"{model_name(model)} has no equilibrium F(x, u) = x whose value input is the goal {tuple(goal)} (the "
             f"closest misses it by {float(sol['f']) ** 0.5:.3g} scaled units): an LQR prior needs one."
         )
     return z[: model.nx], z[model.nx :]
@@ -80,9 +80,9 @@ def discounted_riccati(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarra
 
 def _stage_weights(model: PredictionModel, x_eq: np.ndarray, u_eq: np.ndarray, input_weight: float):  # type: ignore[no-untyped-def]
     """``(Q, R)`` of the LQR stage cost at the equilibrium, from the reward's curvature (see the module docstring)."""
-    if not model.reward_is_differentiable:
+    if not ModelView(model).reward_is_differentiable:
         raise ValueError(
-            f"{type(model).__name__}'s reward is not differentiable (reward_is_differentiable=False): it has no "
+            f"{model_name(model)}'s reward is not differentiable (reward_is_differentiable=False): it has no "
             "curvature for an LQR prior; use value_lqr_weight=0."
         )
     x, u = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu)

@@ -2,26 +2,23 @@
 
 One control step:
 
-1. split the observation into the initial state ``x0`` and the stage references;
+1. split the observation into the initial state ``x0`` and the stage references (``model.observation_function``);
 2. take the initial guess: the previous plan of this ``env_index`` shifted by one stage into the new frame
-   (``model.shift_state``), if its state 1 lies within ``warm_start_tolerance`` of ``x0``; otherwise a cold guess
-   (:meth:`MpcSolver.cold_plan`: ``x0`` rolled out with zero input) and ``cold_start_iterations`` instead of
-   ``sqp_iterations``;
+   (``model.shift_function``), if its state 1 lies within ``warm_start_tolerance`` of ``x0``; otherwise a cold guess
+   (``x0`` rolled out with zero input) and ``cold_start_iterations`` instead of ``sqp_iterations``;
 3. per SQP iteration, one call of a single fused CasADi function through its buffer API
    (:func:`~sb3_dvmpc.mpc.transcription.build_step_function`): it evaluates the value network once for every stage
    that needs it, linearises the model's discrete dynamics and the costs into the Gauss-Newton QP, solves it with the
    chosen ``conic`` plugin and returns ``w + dw`` and the state appended to the next warm start (the transcription
-   itself is :mod:`sb3_dvmpc.mpc.transcription`);
+   itself is :mod:`sb3_dvmpc.mpc.transcription`), and the plan's env action (``model.action_function``);
 4. check the return code, the finiteness (one summed number) and the constraint violation of the step (a plugin may
    report success while failing), and fall back to a safe action on any failure: the shifted previous plan's input
    if there was a consistent one, else ``model.safe_action`` (braking). Failures are counted in ``n_failures`` and
    drop the warm start.
 
-Steps 1-2, and the map from the plan to the action, are fused into CasADi calls too when the model offers its
-optional fast path (``observation_function``, ``shift_function``, ``action_function``; see
-:mod:`sb3_dvmpc.mpc.interface`): one "prepare" call writes the guess, ``x0`` and ``ref`` into the step function's
-buffers, and the step function returns the action, so that no numpy map runs between the calls. Without the fast
-path the numpy members are used, with the same results.
+Steps 1-2 are one CasADi call too: the "prepare" call writes the guess, ``x0`` and ``ref`` into the step function's
+buffers, so that no numpy map runs between the calls. The model is read through
+:class:`~sb3_dvmpc.mpc.interface.ModelView`, which supplies the optional members' defaults.
 
 The value weights enter every function as one parameter vector, held in a numpy array that the buffers point at:
 :meth:`MpcSolver.set_value_parameters` only copies new numbers into it.
@@ -40,7 +37,7 @@ import numpy as np
 from . import transcription
 from .buffered import BufferedFunction, StepFunction, WarmStart
 from .costs import check_mode
-from .interface import PredictionModel, check_prediction_model, has_fast_path
+from .interface import ModelView, PredictionModel, check_prediction_model
 from .result import MpcResult
 from .settings import MpcSettings
 from .value import ValueSpec
@@ -70,7 +67,9 @@ class MpcSolver:
         self, model: PredictionModel, settings: MpcSettings | None = None, value_spec: ValueSpec | None = None
     ) -> None:
         settings = settings if settings is not None else MpcSettings()
-        check_prediction_model(model)
+        if not isinstance(model, ModelView):  # a policy's view was checked when the policy was built
+            check_prediction_model(model)
+        model = ModelView(model)
         if not isinstance(settings, MpcSettings):
             raise TypeError(f"settings must be an MpcSettings, got {type(settings).__name__}.")
         if settings.horizon > model.max_horizon:
@@ -104,7 +103,7 @@ class MpcSolver:
         }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self._model = state["model"]
+        self._model = ModelView(state["model"])
         self._settings = state["settings"]
         self._value_spec = state["value_spec"]
         self._theta = np.asarray(state["theta"], dtype=float).copy()
@@ -114,8 +113,8 @@ class MpcSolver:
     # ---- properties ------------------------------------------------------------------------------------------------
 
     @property
-    def model(self) -> PredictionModel:
-        """The prediction model."""
+    def model(self) -> ModelView:
+        """The prediction model, as the view the solver reads it through."""
         return self._model
 
     @property
@@ -199,7 +198,7 @@ class MpcSolver:
         return transcription.build_step_function(self._model, self._settings_of(mode), self._value_spec)
 
     def build_prepare_function(self) -> ca.Function:
-        """The start of a control step as one function (needs the model's fast path), as
+        """The start of a control step as one function, as
         :func:`~sb3_dvmpc.mpc.transcription.build_prepare_function` describes it."""
         return transcription.build_prepare_function(self._model, self._settings)
 
@@ -207,7 +206,7 @@ class MpcSolver:
         mode = self._settings.mode
         fn = self._steps.get(mode)
         if fn is None:
-            prepare = self.build_prepare_function() if has_fast_path(self._model) else None
+            prepare = self.build_prepare_function()
             fn = StepFunction(self.build_step_function(mode), self.horizon, self._model.nx, self._model.nu, prepare)
             np.copyto(fn.theta, self._theta)
             self._steps[mode] = fn
@@ -230,39 +229,11 @@ class MpcSolver:
         roll()
         return roll.outs[0].reshape(n + 1, m.nx).copy(), np.zeros((n, m.nu))
 
-    def _shift_into(self, fn: StepFunction, warm: WarmStart, obs: np.ndarray) -> None:
-        """Write the previous plan, shifted by one stage into the new frame, into ``fn``'s plan."""
-        n, nx = self.horizon, self._model.nx
-        z, zp = fn.z, warm.z
-        z[: n - 1] = zp[1:n]
-        z[n - 1, :nx] = zp[n, :nx]
-        z[n - 1, nx:] = zp[n - 1, nx:]  # the last input repeated
-        z[n, :nx] = warm.x_tail
-        fn.xs[:] = self._model.shift_state(fn.xs, warm.obs, obs)
-
     def _prepare(self, fn: StepFunction, obs: np.ndarray, warm: WarmStart | None) -> bool:
         """Write the initial guess, ``x0`` and ``ref`` into ``fn``; True if the warm start was used."""
-        if fn.prepare_fn is not None:
-            if obs.shape != fn.p_obs.shape:
-                raise ValueError(f"observation has shape {obs.shape}; the model reads ({fn.p_obs.shape[0]},).")
-            return fn.prepare(obs, warm)
-        # The generic path: the model's numpy maps.
-        m, s = self._model, self._settings
-        x0, ref = m.split_observation(obs, self.horizon)
-        x0 = np.asarray(x0, dtype=float)
-        warm_started = False
-        if warm is not None:
-            self._shift_into(fn, warm, obs)
-            # Python scalars: numpy's per-call overhead dominates on a few numbers.
-            warm_started = max(map(abs, (fn.xs[0] - x0).tolist())) <= s.warm_start_tolerance
-        if not warm_started:
-            xs, us = self.cold_plan(x0)
-            fn.xs[:] = xs
-            fn.us[:] = us
-        fn.xs[0] = x0
-        fn.x0[:] = x0
-        fn.ref[:] = np.asarray(ref, dtype=float).ravel()  # (N+1, nr) row-major = CasADi's (nr, N+1) column-major
-        return warm_started
+        if obs.shape != fn.p_obs.shape:
+            raise ValueError(f"observation has shape {obs.shape}; the model reads ({fn.p_obs.shape[0]},).")
+        return fn.prepare(obs, warm)
 
     def step(self, obs: np.ndarray, env_index: int = 0, episode_start: bool = False) -> MpcResult:
         """Plan from one observation ``(obs_dim,)`` and return the action and the plan.
@@ -289,29 +260,16 @@ class MpcSolver:
             if status != "solved":
                 break
         if status == "solved":
-            if fn.action is not None:
-                action = fn.action.copy()  # checked finite by iterate()
-            else:
-                action = np.asarray(self._model.action_from_plan(fn.x0.copy(), fn.us[0].copy()), dtype=float)
-            if fn.action is not None or _all_finite(action):
-                if warm is None:
-                    self._warm[env_index] = WarmStart(fn.z.copy(), fn.x_tail.copy(), obs.copy())
-                else:  # reuse this env's arrays: the plan just consumed is not needed any more
-                    np.copyto(warm.z, fn.z)
-                    np.copyto(warm.x_tail, fn.x_tail)
-                    np.copyto(warm.obs, obs)
-                return MpcResult(
-                    action,
-                    status,
-                    True,
-                    time.perf_counter() - t_start,
-                    iterations,
-                    fn.xs.copy(),
-                    fn.us.copy(),
-                    float(fn.cost[0]),
-                    warm_started,
-                )
-            status = "non_finite"
+            if warm is None:
+                self._warm[env_index] = WarmStart(fn.z.copy(), fn.x_tail.copy(), obs.copy())
+            else:  # reuse this env's arrays: the plan just consumed is not needed any more
+                np.copyto(warm.z, fn.z)
+                np.copyto(warm.x_tail, fn.x_tail)
+                np.copyto(warm.obs, obs)
+            action = fn.action.copy()  # checked finite by iterate()
+            cost = float(fn.cost[0])
+            return MpcResult(action, status, True, time.perf_counter() - t_start, iterations, fn.xs.copy(), fn.us.copy(),
+                             cost, warm_started)  # fmt: skip
         return self._fail(fn, obs, env_index, warm, warm_started, status, iterations, t_start)
 
     def _fail(

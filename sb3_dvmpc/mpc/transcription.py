@@ -11,10 +11,10 @@ with the box bounds of ``model.bounds()`` on every stage.
   "oracle": value, gradient and, as the mode needs, Hessian-vector products or the input Hessian), since one matrix
   product per layer over all query points costs far less than a scalar graph per stage.
 * :func:`build_step_function`: one whole SQP iteration (the QP data, the ``conic`` solve, the new iterate, what the
-  caller checks, and with the model's fast path the action) as one function, so that a control step is one call.
+  caller checks, and the env action) as one function, so that a control step is one call.
 * :func:`build_prepare_function`: the start of a control step (observation split, warm-start shift and check, cold
-  guess) as one function, for models with the fast path.
-* :func:`build_rollout_function` and :func:`variable_bounds`: the cold guess and the bounds, for the generic path.
+  guess) as one function.
+* :func:`build_rollout_function` and :func:`variable_bounds`: the cold guess of a fallback, and the bounds.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from .costs import CostBuilder
-from .interface import PredictionModel, has_fast_path
+from .interface import PredictionModel
 from .settings import MpcSettings
 from .value import ValueSpec
 
@@ -230,15 +230,19 @@ def _assembly_function(costs: CostBuilder, value: _ValueTerms, eliminate_x0: boo
 
 
 def _value_points_function(costs: CostBuilder, value: _ValueTerms, eliminate_x0: bool) -> ca.Function:
-    """``Function([w, x0, ref], [S (nv, M), Q (nv, M or 0)])``: the value inputs at the query points and their rates."""
+    """``Function([w, x0, ref], [S (nv, M), Q (nv, M or 0)])``: the value inputs at the query points and, for the Lie
+    stage, their rates."""
     m, n = costs.model, costs.settings.horizon
     p = _point(m, n, eliminate_x0)
     last = m.value_input(p.xs[n], p.refs[n])
-    if value.dmpc:
+    if value.lie:  # the rates along the continuous dynamics, which only the Lie stage terms read
         points = costs.value_points_function()
         cols = [points(p.xs[k], p.us[k], p.refs[k], p.refs[k + 1]) for k in range(n)]
         s_cols = ca.horzcat(*[c[0] for c in cols], last)
         q_cols = ca.horzcat(*[c[1] for c in cols], ca.SX.zeros(m.n_value, 1))
+    elif value.dmpc:
+        s_cols = ca.horzcat(*[m.value_input(p.xs[k], p.refs[k]) for k in range(n)], last)
+        q_cols = ca.SX.zeros(m.n_value, 0)
     else:
         s_cols, q_cols = last, ca.SX.zeros(m.n_value, 0)
     return ca.Function("value_points", [p.w, p.x0, p.ref], [s_cols, q_cols])
@@ -289,12 +293,12 @@ def build_qp_data_function(
 def build_step_function(model: PredictionModel, settings: MpcSettings, value_spec: ValueSpec | None) -> ca.Function:
     """The fused SQP iteration of ``settings.mode``.
 
-    ``Function([w, x0, ref, theta], [w_next, cost, violation, x_tail, lam_a, lam_x(, action), finite])``: ``w`` is
+    ``Function([w, x0, ref, theta], [w_next, cost, violation, x_tail, lam_a, lam_x, action, finite])``: ``w`` is
     the interleaved primal ``[x0 u0 ... xN]``, ``ref`` the references ``(nr, N+1)``. The QP is that of
     :func:`build_qp_data_function` with ``eliminate_x0``. ``w_next = [x0; w[nx:] + dw]``, ``cost`` is the objective
     at the linearisation point, ``violation`` the QP step's largest constraint violation (for the caller to check,
     since a plugin may report success while failing), ``x_tail = F(x_N, u_{N-1})`` at ``w_next`` (the next warm
-    start's appended stage), ``action`` (with the model's fast path) the env action of ``w_next``, and ``finite`` one
+    start's appended stage), ``action`` the env action of ``w_next``, and ``finite`` one
     number that is finite iff all of them are. The multipliers are outputs because CasADi's HPIPM interface writes
     them unconditionally.
     """
@@ -316,8 +320,7 @@ def build_step_function(model: PredictionModel, settings: MpcSettings, value_spe
     x_tail = model.discrete_dynamics()(w_next[nw - nx :], w_next[nw - nx - nu : nw - nx])
     outs = {"w_next": w_next, "cost": cost, "violation": violation, "x_tail": x_tail}
     outs["lam_a"], outs["lam_x"] = sol["lam_a"], sol["lam_x"]
-    if has_fast_path(model):
-        outs["action"] = model.action_function()(x0, w_next[nx : nx + nu])
+    outs["action"] = model.action_function()(x0, w_next[nx : nx + nu])
     # NaN and inf propagate through the sums.
     outs["finite"] = cost + sum(ca.sumsqr(outs[k]) for k in ("w_next", "x_tail", "action") if k in outs)
     names_in = ["w", "x0", "ref", "theta"]
@@ -325,8 +328,8 @@ def build_step_function(model: PredictionModel, settings: MpcSettings, value_spe
 
 
 def build_prepare_function(model: PredictionModel, settings: MpcSettings) -> ca.Function:
-    """The start of a control step as one CasADi function (needs the model's fast path, see
-    :func:`~sb3_dvmpc.mpc.interface.has_fast_path`).
+    """The start of a control step as one CasADi function, from the model's ``observation_function`` and
+    ``shift_function`` (``model`` is a :class:`~sb3_dvmpc.mpc.interface.ModelView`, whose shift defaults to none).
 
     ``Function([obs, obs_prev, z_prev, x_tail, has_warm], [z, x0, ref, warm])``: ``z`` is the initial guess in the
     padded plan layout ``(N+1, nx+nu)`` row-major (row N's input part zero): the previous plan ``z_prev`` (planned

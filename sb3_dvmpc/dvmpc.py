@@ -139,6 +139,9 @@ class DVMPC(OffPolicyAlgorithm):
         starts from one that never fails.
     :param gate_tolerance: How far a candidate's mean return may fall below the best accepted one, as a fraction of
         its magnitude (>= 0)
+    :param gate_confirm_episodes: Episodes of a confirmation that a candidate which passes the gate's fixed starts
+        must pass too, from fresh starts against the incumbent (0: none; see :mod:`sb3_dvmpc.gate`). It guards
+        against candidates chosen for the fixed starts, and costs episodes only when a candidate passes.
     :param gate_to_replay: Store the gate's episodes in the replay buffer, so that the critic learns from its own
         candidate's plans (refused ones included) and not from the incumbent's data alone (see :mod:`sb3_dvmpc.gate`).
         They stay counted apart from the training steps. A training run with more than one env keeps them out (a
@@ -196,6 +199,7 @@ class DVMPC(OffPolicyAlgorithm):
         gate_first: int = 1000,
         gate_episodes: int = 10,
         gate_tolerance: float = 0.0,
+        gate_confirm_episodes: int = 0,
         gate_to_replay: bool = True,
         gate_env: gym.Env | None = None,
         torch_threads: int | None = 1,
@@ -228,7 +232,7 @@ class DVMPC(OffPolicyAlgorithm):
         self.plan_conservatism = float(plan_conservatism)
         self.mirror = bool(mirror)
         self.gate_every, self.gate_episodes, self.gate_tolerance = int(gate_every), int(gate_episodes), float(gate_tolerance)
-        self.gate_first = int(gate_first)
+        self.gate_first, self.gate_confirm_episodes = int(gate_first), int(gate_confirm_episodes)
         self.gate_to_replay = bool(gate_to_replay)
         self.gate_env = gate_env
         self.gate: ActorGate | None = None
@@ -258,14 +262,15 @@ class DVMPC(OffPolicyAlgorithm):
             "gate_first": isinstance(args["gate_first"], int) and args["gate_first"] >= 1,
             "gate_episodes": isinstance(args["gate_episodes"], int) and args["gate_episodes"] >= 1,
             "gate_tolerance": args["gate_tolerance"] >= 0.0,
+            "gate_confirm_episodes": isinstance(args["gate_confirm_episodes"], int) and args["gate_confirm_episodes"] >= 0,
         }
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(
                     f"DVMPC {name}={args[name]!r} is invalid: gamma and tau in (0, 1], n_steps and batch_size "
                     "ints >= 1, beta, weight_decay, value_prior_weight, value_prior_margin, plan_conservatism and "
-                    "gate_tolerance >= 0, learning_starts and gate_every ints >= 0, gate_first and gate_episodes ints "
-                    ">= 1, torch_threads None or an int >= 1."
+                    "gate_tolerance >= 0, learning_starts, gate_every and gate_confirm_episodes ints >= 0, gate_first "
+                    "and gate_episodes ints >= 1, torch_threads None or an int >= 1."
                 )
 
     # ------------------------------------------------------------------ set-up
@@ -647,7 +652,7 @@ class DVMPC(OffPolicyAlgorithm):
         if self.gate is None:
             # Starts the training never draws from the same generator: the seed's own block, far from evaluation seeds.
             seed = 1_000_003 * (1 + (self.seed or 0)) % 2**31
-            self.gate = ActorGate(self._gate_env(), self.gate_episodes, seed, self.gate_tolerance)
+            self.gate = ActorGate(self._gate_env(), self.gate_episodes, seed, self.gate_tolerance, self.gate_confirm_episodes)
         elif self.gate.env is None:  # a loaded model: the env is not saved
             self.gate.env = self._gate_env()
         last = self.gate.history[-1].steps if self.gate.history else 0

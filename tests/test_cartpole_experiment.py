@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from dvmpc_experiments.cartpole import add_variant, entry_hyperparams, first_reach, learner_specs, step_ratio
+from dvmpc_experiments.cartpole import add_variant, entry_hyperparams, first_reach, learner_specs, step_ratio, stored
 from dvmpc_experiments.sample_efficiency import worst_drop
 
 LEARNERS = ("dvmpc_dense", "dmpc_sparse", "sac_dense")
@@ -88,3 +88,14 @@ def test_a_variant_replaces_hyperparameters_and_merges_policy_kwargs() -> None:
     assert hyper["policy_kwargs"]["horizon"] == 10 and hyper["policy_kwargs"]["mode"] == "dmpc"
     with pytest.raises(SystemExit, match="NAME:BASE:JSON"):
         add_variant(specs, "x:no_such_learner:{}")
+
+
+def test_a_stored_run_stays_valid_under_a_new_option_but_not_a_changed_default(tmp_path: Path) -> None:
+    old = {"learner": "x", "defaults": {"DVMPC": {"gate_every": 4000}, "MpcPolicy": {"horizon": 5}}}
+    path = tmp_path / "run.json"
+    path.write_text(json.dumps({"signature": old, "curve": []}))
+    new_option = {**old, "defaults": {"DVMPC": {"gate_every": 4000, "gate_confirm_episodes": 0}, "MpcPolicy": {"horizon": 5}}}
+    assert stored(path, new_option) is not None
+    changed = {**old, "defaults": {"DVMPC": {"gate_every": 0}, "MpcPolicy": {"horizon": 5}}}
+    assert stored(path, changed) is None
+    assert stored(path, {**old, "learner": "y"}) is None

@@ -64,6 +64,30 @@ def test_worse_weights_are_refused_and_equal_ones_taken() -> None:
     np.testing.assert_array_equal(model.policy.actor_parameters.numpy(), spoiled)
 
 
+def test_a_candidate_that_passes_the_fixed_starts_is_confirmed_on_fresh_ones() -> None:
+    model = make_model()
+    start = model.policy.actor_parameters.clone()
+    gate = ActorGate(make_env(), n_episodes=1, seed=7, confirm_episodes=2)
+    gate.incumbent = gate.best = -1e9  # every candidate passes the fixed starts
+    tie = gate.decide(model.policy, steps=0)  # the actor's own weights: a tie on the fresh starts too, taken
+    assert tie.accepted and tie.confirm_candidate == tie.confirm_incumbent and len(tie.confirm_candidate) == 2
+    assert gate.env_steps == (1 + 2 + 2) * STEPS
+    spoil(model)
+    gate.incumbent = gate.best = -1e9
+    bad = gate.decide(model.policy, steps=100)
+    spoiled = model.policy.value_net.mpc_parameters()
+    assert not bad.accepted and np.mean(bad.confirm_candidate) < np.mean(bad.confirm_incumbent)
+    assert th.equal(model.policy.actor_parameters, start)
+    # The second confirmation drives a new block of starts (seed + 2,000), both weights from the same ones.
+    assert np.mean(bad.confirm_candidate) == pytest.approx(mean_return(model, spoiled, seed=7 + 2_000, episodes=2), abs=1e-9)
+    assert np.mean(bad.confirm_incumbent) == pytest.approx(mean_return(model, start.numpy(), seed=7 + 2_000, episodes=2),
+                                                           abs=1e-9)  # fmt: skip
+    assert np.mean(tie.confirm_incumbent) == pytest.approx(mean_return(model, start.numpy(), seed=7 + 1_000, episodes=2),
+                                                           abs=1e-9)  # fmt: skip
+    with pytest.raises(ValueError, match="gate_confirm_episodes=-1 is invalid"):
+        make_model(gate_confirm_episodes=-1)
+
+
 def test_dvmpc_gates_between_evaluations_and_counts_their_steps(tmp_path) -> None:
     model = make_model(gate_every=60, gate_episodes=1)
     start = model.policy.actor_parameters.clone()

@@ -210,7 +210,9 @@ def write_json(path: Path, data: Any) -> None:
 
 def package_defaults() -> dict[str, Any]:
     """The defaults of ``DVMPC`` and ``MpcPolicy`` that a config entry may leave out (the plain values: numbers,
-    strings, None), so that a changed package default, such as the gate's, reruns the runs that relied on it."""
+    strings, None), so that a changed package default, such as the gate's, reruns the runs that relied on it. A new
+    option comes with a default that keeps the old behaviour, so a run stored before it existed stays valid
+    (:func:`stored`)."""
     out = {}
     for cls in (DVMPC, MpcPolicy):
         params = inspect.signature(cls.__init__).parameters.values()
@@ -314,7 +316,17 @@ def stored(path: Path, sig: dict) -> dict | None:
     if not path.exists():
         return None
     data = json.loads(path.read_text())
-    return data if data.get("signature") == json.loads(json.dumps(jsonable(sig))) else None
+    return data if data.get("signature") == _as_stored(json.loads(json.dumps(jsonable(sig))), data.get("signature")) else None
+
+
+def _as_stored(sig: dict[str, Any], stored_sig: Any) -> dict[str, Any]:
+    """``sig`` without the package defaults that ``stored_sig`` does not name: an option added since a run was stored
+    has, by the package's rule for new options, the default that keeps the behaviour the run was made with."""
+    if not isinstance(stored_sig, dict) or "defaults" not in sig or not isinstance(stored_sig.get("defaults"), dict):
+        return sig
+    known = stored_sig["defaults"]
+    defaults = {cls: {k: v for k, v in values.items() if k in known.get(cls, {})} for cls, values in sig["defaults"].items()}
+    return {**sig, "defaults": defaults}
 
 
 # ---- summary ---------------------------------------------------------------------------------------------------------

@@ -1,31 +1,35 @@
-"""The README's quickstart for CI: print it, or check what it printed against the figures the README states.
+"""The README's runnable examples for CI: print one, or check what it printed against the figures the README states.
 
 ``readme_quickstart.py README.md`` prints the quickstart: the first ```python block after the "## Quickstart" heading
-(at most 10 lines). ``readme_quickstart.py README.md --check PRINTED`` reads the quickstart's output from the file
-PRINTED and compares every labelled figure with the README's: each ``print("LABEL", ...)`` of the block prints one
-line ``LABEL (mean, std)``, and the paragraph after the block states ``LABEL -0.28``; the means must agree to 2
-decimals. Standard library only: CI runs it with the system's Python.
+(at most 10 lines); ``--section "Bring your own robot" --max-lines 40`` takes that section's first block instead.
+``readme_quickstart.py README.md --check PRINTED`` reads the block's output from the file PRINTED and compares every
+labelled figure with the README's: each ``print("LABEL", ...)`` of the block prints one line ``LABEL (mean, std)``,
+and the paragraph after the block states ``LABEL -0.28``; the means must agree to 2 decimals. Standard library
+only: CI runs it with the system's Python.
 """
 
 from __future__ import annotations
 
+import argparse
 import ast
 import re
 import sys
 from pathlib import Path
 
 
-def sections(text: str, readme: str) -> tuple[str, str]:
-    """The quickstart's code and the paragraph that follows it (up to the next blank line)."""
-    if "\n## Quickstart" not in text:
-        sys.exit(f"{readme}: no '## Quickstart' section")
-    section = text.split("\n## Quickstart", 1)[1]
+def sections(text: str, readme: str, heading: str = "Quickstart", max_lines: int = 10) -> tuple[str, str]:
+    """The code of the section's first ```python block and the paragraph that follows it (up to the next blank
+    line)."""
+    if f"\n## {heading}" not in text:
+        sys.exit(f"{readme}: no '## {heading}' section")
+    section = text.split(f"\n## {heading}", 1)[1]
     block = re.search(r"```python\n(.*?)```\n", section, re.S)
     if block is None:
-        sys.exit(f"{readme}: no ```python block under '## Quickstart'")
+        sys.exit(f"{readme}: no ```python block under '## {heading}'")
     code = block.group(1)
-    if len(code.strip().splitlines()) > 10:
-        sys.exit(f"{readme}: the quickstart has {len(code.strip().splitlines())} lines; it should fit in 10")
+    if len(code.strip().splitlines()) > max_lines:
+        sys.exit(f"{readme}: the '{heading}' example has {len(code.strip().splitlines())} lines; it should fit in "
+                 f"{max_lines}")
     paragraph = section[block.end() :].lstrip("\n").split("\n\n", 1)[0]
     return code, paragraph
 
@@ -67,18 +71,21 @@ def check(figures: dict[str, str], means: dict[str, float]) -> list[str]:
 
 
 def main(argv: list[str]) -> None:
-    readme = argv[0]
-    code, paragraph = sections(Path(readme).read_text(), readme)
-    if len(argv) == 1:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("readme")
+    parser.add_argument("--section", default="Quickstart", help="the heading (after '## ') whose first block is run")
+    parser.add_argument("--max-lines", type=int, default=10)
+    parser.add_argument("--check", metavar="PRINTED", help="compare the figures printed into this file with the README's")
+    args = parser.parse_args(argv)
+    code, paragraph = sections(Path(args.readme).read_text(), args.readme, args.section, args.max_lines)
+    if args.check is None:
         print(code)
         return
-    if len(argv) != 3 or argv[1] != "--check":
-        sys.exit("usage: readme_quickstart.py README.md [--check PRINTED]")
-    figures = stated_figures(code, paragraph, readme)
-    problems = check(figures, printed_means(Path(argv[2]).read_text(), list(figures)))
+    figures = stated_figures(code, paragraph, args.readme)
+    problems = check(figures, printed_means(Path(args.check).read_text(), list(figures)))
     if problems:
-        sys.exit(f"{readme}: the quickstart's figures disagree with the README:\n  " + "\n  ".join(problems))
-    print(f"README quickstart figures agree to 2 decimals: {', '.join(f'{k} {v}' for k, v in figures.items())}")
+        sys.exit(f"{args.readme}: the '{args.section}' figures disagree with the README:\n  " + "\n  ".join(problems))
+    print(f"README '{args.section}' figures agree to 2 decimals: {', '.join(f'{k} {v}' for k, v in figures.items())}")
 
 
 if __name__ == "__main__":

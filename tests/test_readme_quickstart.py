@@ -44,3 +44,11 @@ def test_the_check_compares_to_two_decimals(tmp_path: Path) -> None:
     assert subprocess.run([*run, str(good)], capture_output=True, text=True).returncode == 0
     failed = subprocess.run([*run, str(bad)], capture_output=True, text=True)
     assert failed.returncode == 1 and "DMPC: the README states -1.39, the quickstart printed -2.03" in failed.stderr
+
+
+def test_the_robot_example_fits_and_states_its_figures() -> None:
+    script = load_script()
+    code, paragraph = script.sections((ROOT / "README.md").read_text(), "README.md", "Bring your own robot", 40)
+    assert "class PendulumModel" in code and "prediction_model" in code
+    figures = script.stated_figures(code, paragraph, "README.md")
+    assert set(figures) == {"tdmpc", "naive"} and float(figures["tdmpc"]) > float(figures["naive"])

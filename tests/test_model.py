@@ -6,6 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from robot_common import rk4_step
 from ugv_envs import model
 from ugv_envs.model import UnicycleParams
 
@@ -59,7 +60,7 @@ def test_unicycle_step_numpy_matches_casadi(substeps: int) -> None:
 def test_rk4_step_is_exact_for_constant_accelerations_on_a_straight() -> None:
     # psi = 0, omega = 0: x(t) = x0 + v0 t + a t^2 / 2 is a polynomial that RK4 integrates exactly.
     x0 = np.array([1.0, 2.0, 0.0, 0.3, 0.0])
-    x1 = model.rk4_step(lambda x, u, t: model.unicycle_ode(x, u), x0, np.array([0.5, 0.0]), 0.1)
+    x1 = rk4_step(lambda x, t: model.unicycle_ode(x, np.array([0.5, 0.0])), x0, 0.1)
     np.testing.assert_allclose(x1, [1.0 + 0.03 + 0.0025, 2.0, 0.0, 0.35, 0.0], atol=1e-14)
 
 
@@ -70,9 +71,9 @@ def test_rk4_step_passes_the_time_within_the_step() -> None:
         return u + 4 * t**3 + 0 * x
 
     x0, u, h = np.array([0.3]), np.array([0.7]), 0.2
-    x1 = model.rk4_step(f, x0, u, h)
+    x1 = rk4_step(lambda x, t: f(x, u, t), x0, h)
     np.testing.assert_allclose(x1, x0 + u * h + h**4, atol=1e-15)
-    np.testing.assert_allclose(_casadi_eval(lambda xs, us: model.rk4_step(f, xs, us, h), x0, u), x1, atol=1e-15)
+    np.testing.assert_allclose(_casadi_eval(lambda xs, us: rk4_step(lambda x, t: f(x, us, t), xs, h), x0, u), x1, atol=1e-15)
 
 
 def test_lagged_plant_step_matches_rk4_in_numpy() -> None:
@@ -86,7 +87,7 @@ def test_lagged_plant_step_matches_rk4_in_numpy() -> None:
     expected = z.copy()
     for i in range(substeps):
         w0 = ramp + rates[1] * h * i
-        expected = model.rk4_step(lambda s, u, t, w0=w0: model.plant_ode(s, u, w0 + u[1] * t, tau), expected, rates, h)
+        expected = rk4_step(lambda s, t, w0=w0: model.plant_ode(s, rates, w0 + rates[1] * t, tau), expected, h)
     z1, _ = model.plant_step(z, ramp, v_cmd, omega_cmd, PARAMS, tau, substeps)
     np.testing.assert_allclose(z1, expected, atol=1e-13)
 

@@ -27,12 +27,13 @@ hangs it down. The state is gymnasium's order.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
+
+from robot_common.integrators import rk4_step
 
 STATE_NAMES: tuple[str, ...] = ("x", "x_dot", "theta", "theta_dot")
 INPUT_NAMES: tuple[str, ...] = ("F",)
@@ -159,16 +160,6 @@ def energy(x: Any, params: CartPoleParams) -> Any:
     inertia = 4.0 / 3.0 * m_l * p.pole_half_length  # the rod's about the hinge
     kinetic = 0.5 * p.total_mass * x_dot**2 + m_l * cos * x_dot * theta_dot + 0.5 * inertia * theta_dot**2
     return kinetic + p.gravity * m_l * (1.0 + cos)
-
-
-def rk4_step(f: Callable[[Any, float], Any], x: Any, h: float) -> Any:
-    """One classical Runge-Kutta 4 step of ``x_dot = f(x, t)``, ``t`` the time since the start of the step (``0, h/2,
-    h/2, h`` at the four stages), so that a force may vary within the step, as the plant's lagged force does."""
-    k1 = f(x, 0.0)
-    k2 = f(x + h / 2 * k1, h / 2)
-    k3 = f(x + h / 2 * k2, h / 2)
-    k4 = f(x + h * k3, h)
-    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def nominal_step(x: Any, force: Any, params: CartPoleParams) -> Any:

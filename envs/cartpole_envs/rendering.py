@@ -7,9 +7,10 @@ an optional dependency (``pip install "sb3-dvmpc[plots]"``), needed only for fra
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
+
+from robot_common.rendering import OffscreenRenderer
 
 FRAME_SIZE_PX: tuple[int, int] = (600, 400)
 """Width and height of a frame in pixels."""
@@ -17,25 +18,11 @@ CART_SIZE: tuple[float, float] = (0.4, 0.2)
 """Drawn width and height of the cart in m."""
 
 
-class Renderer:
+class Renderer(OffscreenRenderer):
     """Draws frames on one cached off-screen figure (not picklable: the env drops it when pickled)."""
 
     def __init__(self, size_px: tuple[int, int] = FRAME_SIZE_PX) -> None:
-        try:
-            from matplotlib.backends.backend_agg import FigureCanvasAgg
-            from matplotlib.figure import Figure
-        except ImportError as e:
-            from gymnasium.error import DependencyNotInstalled
-
-            raise DependencyNotInstalled(
-                'render_mode="rgb_array" draws with matplotlib, which is not installed: pip install "sb3-dvmpc[plots]"'
-            ) from e
-
-        dpi = 100
-        self.figure = Figure(figsize=(size_px[0] / dpi, size_px[1] / dpi), dpi=dpi)
-        self.canvas = FigureCanvasAgg(self.figure)
-        self.ax = self.figure.add_axes((0.08, 0.12, 0.88, 0.8))
-        self._artists: dict[str, Any] | None = None
+        super().__init__(size_px, (0.08, 0.12, 0.88, 0.8))
 
     def draw(self, state: np.ndarray, x_max: float, pole_length: float, action: float, title: str = "") -> np.ndarray:
         """Draw one frame and return it as ``(H, W, 3)`` uint8.
@@ -57,9 +44,7 @@ class Renderer:
         art["hinge"].set_data([x], [0.0])
         art["force"].set_data([x, x + 0.5 * action], [-h, -h])
         self.ax.set_title(title, fontsize=9)
-        self.canvas.draw()
-        rgba = np.asarray(self.canvas.buffer_rgba())
-        return np.array(rgba[..., :3], dtype=np.uint8)
+        return self.frame()
 
     def _create_artists(self, x_max: float, pole_length: float) -> None:
         # Artists are made once and only their data change per frame, which is much cheaper than clearing and
@@ -81,6 +66,3 @@ class Renderer:
         ax.set_xlabel("x [m]")
         self._artists = {"cart": cart, "pole": pole, "hinge": hinge, "force": force}
 
-    def close(self) -> None:
-        """Release the figure."""
-        self.figure.clear()

@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from robot_common.symmetry import apply_sign
+
 OBS_DIM: int = 7
 """Length of the observation ``[x, cos theta, sin theta, x_dot, theta_dot, F, F_cmd]``."""
 OBS_SIGN: np.ndarray = np.array([-1.0, 1.0, -1.0, -1.0, -1.0, -1.0, -1.0])
@@ -27,27 +29,18 @@ ACTION_SIGN: np.ndarray = np.array([-1.0])
 """Sign of the action (the force command)."""
 
 
-def _apply_sign(x: Any, sign: np.ndarray) -> Any:
-    if type(x).__module__.startswith("torch"):
-        import torch
-
-        return x * torch.as_tensor(sign, dtype=x.dtype, device=x.device)
-    x = np.asarray(x)
-    return x * sign.astype(x.dtype if np.issubdtype(x.dtype, np.floating) else float)
-
-
 def mirror_obs(obs: Any) -> Any:
     """Mirror observations ``(..., 7)`` (numpy or torch; returns a new array of the same dtype)."""
     if obs.shape[-1] != OBS_DIM:
         raise ValueError(f"observations must have a last dimension of {OBS_DIM}, got shape {tuple(obs.shape)}")
-    return _apply_sign(obs, OBS_SIGN)
+    return apply_sign(obs, OBS_SIGN)
 
 
 def mirror_action(action: Any) -> Any:
     """Mirror actions ``(..., 1)``: the force command changes sign."""
     if action.shape[-1] != ACTION_SIGN.size:
         raise ValueError(f"actions must have a last dimension of 1, got shape {tuple(action.shape)}")
-    return _apply_sign(action, ACTION_SIGN)
+    return apply_sign(action, ACTION_SIGN)
 
 
 def mirror_state(state: Any) -> np.ndarray:

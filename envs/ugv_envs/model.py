@@ -23,12 +23,13 @@ Nominal model
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
+
+from robot_common.integrators import rk4_step
 
 STATE_NAMES: tuple[str, ...] = ("x", "y", "psi", "v", "omega")
 INPUT_NAMES: tuple[str, ...] = ("a", "alpha")
@@ -117,19 +118,6 @@ def unicycle_ode(x: Any, u: Any) -> Any:
     return np.stack([v * np.cos(psi), v * np.sin(psi), omega, u[..., 0], u[..., 1]], axis=-1)
 
 
-def rk4_step(f: Callable[[Any, Any, float], Any], x: Any, u: Any, h: float) -> Any:
-    """One classical Runge-Kutta 4 step of ``x_dot = f(x, u, t)`` with ``u`` held constant over ``h``.
-
-    ``t`` is the time since the start of the step (``0, h/2, h/2, h`` at the four stages), so that a right-hand side
-    may vary within the step, as the plant's ramped turning command does; a time-invariant ``f`` ignores it.
-    """
-    k1 = f(x, u, 0.0)
-    k2 = f(x + h / 2 * k1, u, h / 2)
-    k3 = f(x + h / 2 * k2, u, h / 2)
-    k4 = f(x + h * k3, u, h)
-    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-
 def _unicycle_rhs(x: Any, u: Any, t: float) -> Any:
     # The nominal model in the form rk4_step integrates; it does not depend on time.
     del t
@@ -140,7 +128,7 @@ def unicycle_step(x: Any, u: Any, params: UnicycleParams, substeps: int = 1) -> 
     """Discrete nominal model: integrate :func:`unicycle_ode` over one control period ``params.dt`` with RK4."""
     h = params.dt / substeps
     for _ in range(substeps):
-        x = rk4_step(_unicycle_rhs, x, u, h)
+        x = rk4_step(lambda s, t: _unicycle_rhs(s, u, t), x, h)
     return x
 
 
@@ -220,7 +208,7 @@ def _plant_period_function(dt: float, substeps: int, lagged: bool) -> ca.Functio
     z = z0
     for i in range(substeps):
         if not lagged:
-            z = rk4_step(_unicycle_rhs, z, rates, h)
+            z = rk4_step(lambda s, t, rates=rates: _unicycle_rhs(s, rates, t), z, h)
             continue
         w0 = w_start + alpha * h * i
 
@@ -228,7 +216,7 @@ def _plant_period_function(dt: float, substeps: int, lagged: bool) -> ca.Functio
         def f(s: ca.SX, u: ca.SX, t: float, w0: ca.SX = w0) -> ca.SX:
             return plant_ode(s, u, w0 + alpha * t, tau)
 
-        z = rk4_step(f, z, rates, h)
+        z = rk4_step(lambda s, t, rates=rates: f(s, rates, t), z, h)
     return ca.Function("plant_period", [z0, ca.vertcat(a, alpha, w_start, tau)], [z])
 
 

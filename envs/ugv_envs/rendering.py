@@ -6,9 +6,9 @@ an optional dependency (``pip install "sb3-dvmpc[plots]"``), needed only for fra
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
+
+from robot_common.rendering import OffscreenRenderer
 
 # Robot as a 0.3 m x 0.2 m pointed body around the axle centre.
 _BODY = np.array([[-0.15, -0.1], [0.1, -0.1], [0.2, 0.0], [0.1, 0.1], [-0.15, 0.1]])
@@ -17,25 +17,11 @@ FRAME_SIZE_PX: int = 480
 """Width and height of a frame in pixels."""
 
 
-class Renderer:
+class Renderer(OffscreenRenderer):
     """Draws frames on one cached off-screen figure (not picklable: the env drops it when pickled)."""
 
     def __init__(self, size_px: int = FRAME_SIZE_PX) -> None:
-        try:
-            from matplotlib.backends.backend_agg import FigureCanvasAgg
-            from matplotlib.figure import Figure
-        except ImportError as e:
-            from gymnasium.error import DependencyNotInstalled
-
-            raise DependencyNotInstalled(
-                'render_mode="rgb_array" draws with matplotlib, which is not installed: pip install "sb3-dvmpc[plots]"'
-            ) from e
-
-        dpi = 100
-        self.figure = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
-        self.canvas = FigureCanvasAgg(self.figure)
-        self.ax = self.figure.add_axes((0.1, 0.1, 0.87, 0.84))
-        self._artists: dict[str, Any] | None = None
+        super().__init__((size_px, size_px), (0.1, 0.1, 0.87, 0.84))
 
     def draw(
         self,
@@ -79,9 +65,7 @@ class Renderer:
         self.ax.set_xlim(centre[0] - half, centre[0] + half)
         self.ax.set_ylim(centre[1] - half, centre[1] + half)
         self.ax.set_title(title, fontsize=9)
-        self.canvas.draw()
-        rgba = np.asarray(self.canvas.buffer_rgba())
-        return np.array(rgba[..., :3], dtype=np.uint8)
+        return self.frame()
 
     def _create_artists(self) -> None:
         # Artists are made once and only their data change per frame, which is much cheaper than clearing and
@@ -107,6 +91,3 @@ class Renderer:
             "reference": reference, "body": body, "point": point,
         }  # fmt: skip
 
-    def close(self) -> None:
-        """Release the figure."""
-        self.figure.clear()

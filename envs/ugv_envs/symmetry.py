@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from robot_common.symmetry import apply_sign
 from ugv_envs.frenet import PREVIEW_START, preview_steps_from_dim
 
 ERR_CMD_SIGN: np.ndarray = np.array([1.0, -1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
@@ -32,26 +33,16 @@ def obs_mirror_sign(obs_dim: int) -> np.ndarray:
     return np.concatenate([ERR_CMD_SIGN, np.tile(PREVIEW_SIGN, preview_steps_from_dim(obs_dim))])
 
 
-def _apply_sign(x: Any, sign: np.ndarray) -> Any:
-    if type(x).__module__.startswith("torch"):
-        import torch
-
-        return x * torch.as_tensor(sign, dtype=x.dtype, device=x.device)
-    x = np.asarray(x)
-    out = x * sign.astype(x.dtype if np.issubdtype(x.dtype, np.floating) else float)
-    return out
-
-
 def mirror_obs(obs: Any) -> Any:
     """Mirror observations ``(..., obs_dim)`` (numpy or torch; returns a new array of the same dtype)."""
-    return _apply_sign(obs, obs_mirror_sign(obs.shape[-1]))
+    return apply_sign(obs, obs_mirror_sign(obs.shape[-1]))
 
 
 def mirror_action(action: Any) -> Any:
     """Mirror actions ``(..., 2)``: the turning command changes sign."""
     if action.shape[-1] != ACTION_SIGN.size:
         raise ValueError(f"actions must have a last dimension of 2, got shape {tuple(action.shape)}")
-    return _apply_sign(action, ACTION_SIGN)
+    return apply_sign(action, ACTION_SIGN)
 
 
 def mirror_error_state(error: Any) -> np.ndarray:

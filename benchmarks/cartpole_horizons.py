@@ -52,6 +52,7 @@ EXTRA: dict[str, str] = {
     "dense, N = 5, DMPC": "dvmpc_dense_dmpc_gated",
     "dense, N = 5, without the goal hint": "dvmpc_dense_nohint_gated",
     "dense, N = 5, DMPC, without the goal hint": "dvmpc_dense_dmpc_nohint_gated",
+    "sparse, N = 10, gated with a confirmation of 10 fresh starts": "dmpc_sparse_confirm",
     "dense, N = 5, DMPC, ungated": "dvmpc_dense_dmpc",
     "dense, N = 5, without the goal hint, ungated": "dvmpc_dense_nohint",
     "dense, N = 5, DMPC, without the goal hint, ungated": "dvmpc_dense_dmpc_nohint",
@@ -60,6 +61,7 @@ EXTRA: dict[str, str] = {
 """Further stored runs tabulated when present: the gate without its episodes in the replay (``'dvmpc_dense_gate_noreplay:
 dvmpc_dense:{"gate_to_replay": false}'``), the other actor and the goal-less model gated (``dvmpc_dense_dmpc_gated``,
 ``dvmpc_dense_nohint_gated``, ``dvmpc_dense_dmpc_nohint_gated``: the ungated runs' overrides without ``gate_every``);
+the gate's confirmation (``'dmpc_sparse_confirm:dmpc_sparse:{"gate_confirm_episodes": 10}'``);
 and the other actor, the goal-less model and no LQR prior, each ungated (``python -m
 dvmpc_experiments.cartpole --variant 'dvmpc_dense_dmpc:dvmpc_dense:{"policy_kwargs": {"mode": "dmpc"}, "gate_every":
 0}'``, ``'dvmpc_dense_nohint:dvmpc_dense:{"goal_hint": false, "gate_every": 0}'``,

@@ -1,6 +1,8 @@
 """The cart-pole's prediction model: what an MPC needs to plan for it (the ``sb3_dvmpc.mpc`` interface).
 
-This implements ``sb3_dvmpc.mpc.interface.PredictionModel`` structurally; it does not import ``sb3_dvmpc``.
+This implements ``sb3_dvmpc.mpc.interface.PredictionModel`` structurally, and its ``OptionalMembers`` (Expert's, the
+continuous dynamics, the residuals, the shift, the hints, the mirror maps, and numpy forms of the CasADi maps, which
+the stored benchmark runs were computed with); it does not import ``sb3_dvmpc``.
 
 Frames and states
 -----------------
@@ -263,7 +265,7 @@ class CartPolePredictionModel:
         """The mirror image of actions ``(..., 1)``: the force negated (``cartpole_envs.symmetry``)."""
         return symmetry.mirror_action(action)
 
-    # ---- CasADi forms of the per-step maps (optional members of the interface: MpcSolver's fused fast path) ----------
+    # ---- the CasADi maps of a control step (required, and the optional shift; the numpy forms above agree with them) -
 
     def observation_function(self, horizon: int) -> ca.Function:
         """``split_observation`` as ``Function([obs (7,)], [x0 (4,), ref (0, horizon + 1)])``."""

@@ -1,6 +1,8 @@
 """The UGV's prediction model: what an MPC needs to plan for the robot (the ``sb3_dvmpc.mpc`` interface).
 
-This implements ``sb3_dvmpc.mpc.interface.PredictionModel`` structurally; it does not import ``sb3_dvmpc``.
+This implements ``sb3_dvmpc.mpc.interface.PredictionModel`` structurally, and its ``OptionalMembers`` (Expert's, the
+continuous dynamics, the residuals, the shift, the hints, the mirror maps, and numpy forms of the CasADi maps, which
+the stored benchmark runs were computed with); it does not import ``sb3_dvmpc``.
 
 Frames and states
 -----------------
@@ -282,7 +284,7 @@ class UGVPredictionModel:
         x[..., 2] -= dpsi + 2 * math.pi * math.floor((first - float(obs_next[2])) / (2 * math.pi) + 0.5)
         return x
 
-    # ---- CasADi forms of the per-step maps (optional members of the interface: MpcSolver's fused fast path) ----------
+    # ---- the CasADi maps of a control step (required, and the optional shift; the numpy forms above agree with them) -
 
     def observation_function(self, horizon: int) -> ca.Function:
         """``split_observation`` as ``Function([obs (obs_dim,)], [x0 (5,), ref (5, horizon + 1)])``."""

@@ -61,8 +61,9 @@ class ActorGate:
     """Paired evaluation of candidate actor weights against the incumbent's, on fixed seeded starts.
 
     :param env: the env the episodes are driven on (a copy of the training env; it is reset here)
-    :param n_episodes: episodes per evaluation, from the seeds ``seed, seed + 1, ...``
-    :param seed: seed of the first start
+    :param n_episodes: episodes per evaluation
+    :param seed: seed of the first start's reset (the later starts continue the env's generator, as SB3's evaluation
+        does)
     :param tolerance: how far the candidate's mean return may fall below the best accepted one, as a fraction of
         ``|best|`` (0: no worse at all; ties pass); the same fraction of the incumbent's at a confirmation
     :param confirm_episodes: episodes of the confirmation of a candidate that passes (0: none), from a new block of

@@ -421,7 +421,7 @@ def test_the_template_has_every_key_of_the_dvmpc_entries_and_builds(tmp_path: Pa
     packaged = {k: v for k, v in yaml.safe_load(zoo.config_path("dvmpc").read_text()).items() if k != zoo.CONFIG_PACKAGES_KEY}
     # Every key the packaged entries use; replay_buffer_kwargs (the mirror maps) only as a comment, for a robot with them;
     # and the gate, which the entries leave at DVMPC's defaults, at those defaults.
-    gate = {"gate_every", "gate_first", "gate_episodes", "gate_to_replay"}
+    gate = {"gate_every", "gate_first", "gate_episodes", "gate_to_replay", "gate_confirm_episodes"}
     assert set(entry) | {"replay_buffer_kwargs"} == set().union(*packaged.values()) | gate
     defaults = inspect.signature(DVMPC.__init__).parameters
     assert {k: entry[k] for k in gate} == {k: defaults[k].default for k in gate}

@@ -280,8 +280,9 @@ def _function_sizes(f: Any) -> tuple[list[tuple[int, int]], list[tuple[int, int]
     return [f.size_in(i) for i in range(f.n_in())], [f.size_out(i) for i in range(f.n_out())]
 
 
-def _check_function(model: Any, member: str, args: tuple[Any, ...], sizes_in: list[Any], sizes_out: list[Any]) -> None:
-    """``member(*args)`` is a ``casadi.Function`` whose inputs and first outputs have these sizes (``None``: any)."""
+def _check_function(model: Any, member: str, args: tuple[Any, ...], sizes_in: list[Any], sizes_out: list[Any]) -> ca.Function:
+    """``member(*args)``, checked to be a ``casadi.Function`` whose inputs and first outputs have these sizes (``None``:
+    any)."""
     name = type(model).__name__
     call = f"{name}.{member}({', '.join(map(str, args))})"
     f = getattr(model, member)(*args)
@@ -295,6 +296,7 @@ def _check_function(model: Any, member: str, args: tuple[Any, ...], sizes_in: li
     if not ok:
         raise ValueError(f"{call} has inputs {got_in} and outputs {got_out}; expected {expected} by nx={model.nx}, "
                          f"nu={model.nu}, nr={model.nr}.")  # fmt: skip
+    return f
 
 
 def _check_maps(model: Any) -> None:
@@ -302,8 +304,7 @@ def _check_maps(model: Any) -> None:
     nx, nu, nr = model.nx, model.nu, model.nr
     n_obs = None
     for horizon in sorted({1, model.max_horizon}):
-        _check_function(model, "observation_function", (horizon,), [None], [(nx, 1), (nr, horizon + 1)])
-        f = model.observation_function(horizon)
+        f = _check_function(model, "observation_function", (horizon,), [None], [(nx, 1), (nr, horizon + 1)])
         if f.size_in(0)[1] != 1 or (n_obs is not None and f.nnz_in(0) != n_obs):
             raise ValueError(f"{type(model).__name__}.observation_function({horizon}) reads {f.size_in(0)}; expected one "
                              "column of obs_dim entries, the same at every horizon.")  # fmt: skip

@@ -141,7 +141,8 @@ class DVMPC(OffPolicyAlgorithm):
         its magnitude (>= 0)
     :param gate_confirm_episodes: Episodes of a confirmation that a candidate which passes the gate's fixed starts
         must pass too, from fresh starts against the incumbent (0: none; see :mod:`sb3_dvmpc.gate`). It guards
-        against candidates chosen for the fixed starts, and costs episodes only when a candidate passes.
+        against candidates chosen for the fixed starts (the winner's curse of a sample reused at every gate), and
+        costs episodes only when a candidate passes.
     :param gate_to_replay: Store the gate's episodes in the replay buffer, so that the critic learns from its own
         candidate's plans (refused ones included) and not from the incumbent's data alone (see :mod:`sb3_dvmpc.gate`).
         They stay counted apart from the training steps. A training run with more than one env keeps them out (a
@@ -199,7 +200,7 @@ class DVMPC(OffPolicyAlgorithm):
         gate_first: int = 1000,
         gate_episodes: int = 10,
         gate_tolerance: float = 0.0,
-        gate_confirm_episodes: int = 0,
+        gate_confirm_episodes: int = 10,
         gate_to_replay: bool = True,
         gate_env: gym.Env | None = None,
         torch_threads: int | None = 1,

@@ -89,7 +89,7 @@ def test_a_candidate_that_passes_the_fixed_starts_is_confirmed_on_fresh_ones() -
 
 
 def test_dvmpc_gates_between_evaluations_and_counts_their_steps(tmp_path) -> None:
-    model = make_model(gate_every=60, gate_episodes=1)
+    model = make_model(gate_every=60, gate_episodes=1, gate_confirm_episodes=1)
     start = model.policy.actor_parameters.clone()
     model.learn(59)
     # Before the first gate the critic has learnt, but the MPC still acts with the start's weights.
@@ -98,7 +98,10 @@ def test_dvmpc_gates_between_evaluations_and_counts_their_steps(tmp_path) -> Non
     assert th.equal(model.policy.actor_parameters, start)
     model.learn(70, reset_num_timesteps=False)
     steps = [d.steps for d in model.gate.history]
-    assert steps == [60, 120] and model.gate.env_steps == STEPS * (1 + len(steps))  # the start once, each candidate
+    # The start once, each candidate, and both weights at each confirmation (a candidate that passed).
+    confirmations = sum(len(d.confirm_candidate) + len(d.confirm_incumbent) for d in model.gate.history)
+    assert all(len(d.confirm_candidate) == int(d.candidate >= d.best) for d in model.gate.history)
+    assert steps == [60, 120] and model.gate.env_steps == STEPS * (1 + len(steps) + confirmations)
     for d in model.gate.history:
         assert d.accepted == (d.candidate >= d.best)
     model.save(tmp_path / "gated.zip")

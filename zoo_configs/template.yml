@@ -28,7 +28,7 @@ MyRobot/Task-v0:
   gate_first: 1000             # env steps to the first gate; the interval then doubles up to gate_every
   gate_episodes: 10            # seeded starts of each gate's evaluation (its env steps are counted apart)
   gate_to_replay: true         # the gate's episodes are replay data too (the critic sees its candidates' plans)
-  gate_confirm_episodes: 0     # fresh starts a passing candidate must pass too, against the incumbent (0: none)
+  gate_confirm_episodes: 10    # fresh starts a passing candidate must pass too, against the incumbent (0: none)
   policy_kwargs: |
     dict(
         mode="tdmpc",          # tdmpc needs a differentiable reward (reward_is_differentiable); "dmpc" for a sparse one

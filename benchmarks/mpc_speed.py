@@ -50,6 +50,7 @@ import torch
 
 from sb3_dvmpc.evaluation import run_episode
 from sb3_dvmpc.mpc import CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec
+from sb3_dvmpc.mpc.interface import ModelView
 from sb3_dvmpc.mpc.settings import MODES, VALUE_MODES
 from ugv_envs.prediction import UGVPredictionModel
 
@@ -263,7 +264,8 @@ class IpoptMpc:
     """The same OCP solved to convergence by ipopt, warm-started from the shifted previous solution."""
 
     def __init__(self, model: UGVPredictionModel, mode: str, n: int, spec: ValueSpec, theta: np.ndarray) -> None:
-        self.model, self.n = model, n
+        self.model, self.n = ModelView(model), n  # the numpy forms of the model's CasADi maps
+        self.shift = model.shift_function(n + 1)  # (nx, N + 1) states as columns
         settings = MpcSettings(mode=mode, horizon=n, **DESIGNS["mlp"]["settings"])
         solver = MpcSolver(model, settings, spec)
         f_d = model.discrete_dynamics()  # the RTI's own discretisation
@@ -303,7 +305,7 @@ class IpoptMpc:
             lam_g, lam_x = 0.0, 0.0
         else:
             x_prev, u_prev, obs_prev, lam = self.prev
-            xs = m.shift_state(np.vstack([x_prev[1:], x_prev[-1:]]), obs_prev, obs)
+            xs = np.array(self.shift(np.vstack([x_prev[1:], x_prev[-1:]]).T, obs_prev, obs)).T  # (N + 1, nx)
             us = np.vstack([u_prev[1:], u_prev[-1:]])
             lam_g, lam_x = lam
         w0 = np.concatenate([np.hstack([xs[:n], us]).ravel(), xs[n]])

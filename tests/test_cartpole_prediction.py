@@ -18,6 +18,7 @@ from cartpole_envs.symmetry import mirror_obs
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.evaluation import run_episode
 from sb3_dvmpc.mpc import MpcSettings, MpcSolver, PredictionModel, check_prediction_model
+from sb3_dvmpc.mpc.interface import ModelView
 
 
 def _env(tau: float = 0.0, reward: str = "dense") -> gym.Env:
@@ -51,7 +52,7 @@ def test_numpy_and_casadi_dynamics_agree() -> None:
 
 def test_the_discrete_model_predicts_the_ideal_plant() -> None:
     env = _env()
-    model = env.unwrapped.prediction_model()
+    model = ModelView(env.unwrapped.prediction_model())  # split_observation: the numpy form of observation_function
     obs, _ = env.reset(seed=4)
     f_d = model.discrete_dynamics()
     for a in (0.7, -1.0, 0.1, 0.9):
@@ -65,7 +66,7 @@ def test_the_discrete_model_predicts_the_ideal_plant() -> None:
 
 def test_split_observation_and_value_input() -> None:
     env = _env(tau=0.1)
-    model = env.unwrapped.prediction_model()
+    model = ModelView(env.unwrapped.prediction_model())
     env.reset(seed=0, options={"state": [0.4, -0.3, 2.9, 1.2]})
     obs, *_ = env.step(np.array([0.5], dtype=np.float32))
     s = env.unwrapped.plant_state
@@ -97,7 +98,7 @@ def test_the_energy_value_input() -> None:
     np.testing.assert_allclose(model.value_input_from_obs(torch.as_tensor(obs)).numpy(), model.value_input_from_obs(obs))
     np.testing.assert_allclose(model.value_input_from_obs(mirror_obs(obs))[:, 5], e)  # the mirror keeps the energy
     for row in obs:
-        x0, ref = model.split_observation(row, 5)
+        x0, ref = ModelView(model).split_observation(row, 5)
         np.testing.assert_allclose(np.array(model.value_input(ca.DM(x0), ca.DM(ref[0]))).ravel(),
                                    model.value_input_from_obs(row), atol=1e-12)  # fmt: skip
     old = CartPolePredictionModel.__new__(CartPolePredictionModel)
@@ -146,41 +147,29 @@ def test_tracking_error_bounds_and_actions() -> None:
     assert q.shape == qn.shape == (5,) and r.shape == (1,) and np.all(q > 0) and np.all(r > 0)
     x_lb, x_ub, u_lb, u_ub = model.bounds()
     assert (x_lb[0], x_ub[0], u_lb[0], u_ub[0]) == (-2.4, 2.4, -10.0, 10.0) and np.all(np.isfinite(x_ub))
-    np.testing.assert_array_equal(model.action_from_plan(np.zeros(4), np.array([4.0])), [0.4])
-    np.testing.assert_array_equal(model.action_from_plan(np.zeros(4), np.array([-40.0])), [-1.0])
+    view = ModelView(model)  # action_from_plan: the numpy form of action_function
+    np.testing.assert_array_equal(view.action_from_plan(np.zeros(4), np.array([4.0])), [0.4])
+    np.testing.assert_array_equal(view.action_from_plan(np.zeros(4), np.array([-40.0])), [-1.0])
     # The safe action brakes the cart: it opposes its velocity, within the limit.
     assert model.safe_action(np.array([0.0, 0.2, 0.0, 0.0]))[0] == pytest.approx(-1.1 * 0.2 / 0.05 / 10)
     assert model.safe_action(np.array([0.0, -5.0, 0.0, 0.0]))[0] == 1.0
 
 
-def test_shift_state_rewraps_the_angle_only() -> None:
+def test_the_shift_rewraps_the_angle_only() -> None:
     model = CartPolePredictionModel()
+
+    def shift(x: np.ndarray, prev: np.ndarray, nxt: np.ndarray) -> np.ndarray:  # states as rows (K, 4)
+        return np.array(model.shift_function(len(x))(x.T, prev, nxt)).T
+
     plan = np.array([[0.1, 0.2, 3.0, 2.0], [0.11, 0.2, 3.2, 2.0], [0.12, 0.2, 3.4, 2.0]])
     obs_prev = np.zeros(7)
     # The pole swung through the bottom: the next observation's angle is 3.2 - 2 pi.
     obs_next = np.array([0.11, math.cos(3.2), math.sin(3.2), 0.2, 2.0, 0, 0])
-    shifted = model.shift_state(plan[1:], obs_prev, obs_next)
+    shifted = shift(plan[1:], obs_prev, obs_next)
     np.testing.assert_allclose(shifted[:, 2], plan[1:, 2] - 2 * math.pi)
     np.testing.assert_array_equal(shifted[:, [0, 1, 3]], plan[1:, [0, 1, 3]])
     obs_same = np.array([0.1, math.cos(3.0), math.sin(3.0), 0.2, 2.0, 0, 0])
-    np.testing.assert_array_equal(model.shift_state(plan[:1], obs_prev, obs_same), plan[:1])
-
-
-def test_the_fast_path_agrees_with_the_numpy_maps() -> None:
-    model = CartPolePredictionModel()
-    rng = np.random.default_rng(0)
-    obs_fn, shift_fn, act_fn = model.observation_function(8), model.shift_function(3), model.action_function()
-    for _ in range(5):
-        theta = rng.uniform(-4, 4)
-        obs = np.array([rng.uniform(-2, 2), math.cos(theta), math.sin(theta), *rng.normal(size=2), 1.0, 2.0])
-        x0, ref = obs_fn(obs)
-        x0_np, ref_np = model.split_observation(obs, 8)
-        np.testing.assert_allclose(np.array(x0).ravel(), x0_np, atol=1e-15)
-        assert ref.shape == (0, 9) and ref_np.shape == (9, 0)
-        plan = rng.normal(size=(3, 4)) * [1, 1, 6, 1]
-        np.testing.assert_allclose(np.array(shift_fn(plan.T, obs, obs)).T, model.shift_state(plan, obs, obs), atol=1e-12)
-        u0 = rng.uniform(-15, 15, 1)
-        np.testing.assert_allclose(np.array(act_fn(x0_np, u0)).ravel(), model.action_from_plan(x0_np, u0), atol=1e-15)
+    np.testing.assert_array_equal(shift(plan[:1], obs_prev, obs_same), plan[:1])
 
 
 @pytest.mark.parametrize("mode", ["expert", "naive"])

@@ -99,30 +99,30 @@ ROBOTS = [UGVPredictionModel(), CartPolePredictionModel(), CartPolePredictionMod
 
 
 @pytest.mark.parametrize("model", ROBOTS, ids=["ugv", "cartpole", "cartpole_five"])
-def test_derived_numpy_forms_equal_the_robots_own(model) -> None:
-    class Bare(type(model)):  # the same robot without its numpy forms
-        split_observation = action_from_plan = value_input_from_obs = safe_action = None
+def test_the_robots_write_each_map_once_and_their_value_input_equals_the_derived_one(model) -> None:
+    """The packaged robots give no numpy twin of a CasADi map: the view derives them. Their one numpy/torch form, the
+    critic's value input, equals the one derived from observation_function and value_input."""
+    class Bare(type(model)):  # the same robot without its value input form
+        value_input_from_obs = None
 
     bare = Bare.__new__(Bare)
     bare.__dict__.update(model.__dict__)
     own, derived = ModelView(model), ModelView(bare)
-    assert not derived.has("split_observation") and own.has("split_observation")
-    rng = np.random.default_rng(0)
+    assert not any(own.has(name) for name in ("split_observation", "action_from_plan"))
+    assert own.has("value_input_from_obs") and not derived.has("value_input_from_obs")
     env_id = "ugv_envs:UGV/PathTracking-v0" if isinstance(model, UGVPredictionModel) else "cartpole_envs:CartPole/SwingUp-v0"
     env = gym.make(env_id)
     obs, _ = env.reset(seed=3)
     rows = []
     for _ in range(20):
         rows.append(obs)
-        for horizon in (1, 5):
-            for a, b in zip(own.split_observation(obs, horizon), derived.split_observation(obs, horizon), strict=True):
-                np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
-        u0 = rng.uniform(*model.bounds()[2:])
-        x0 = own.split_observation(obs, 1)[0]
-        np.testing.assert_allclose(own.action_from_plan(x0, u0), derived.action_from_plan(x0, u0), atol=1e-12)
         obs, *_ = env.step(env.action_space.sample())
     rows = np.array(rows)
     np.testing.assert_allclose(own.value_input_from_obs(rows), derived.value_input_from_obs(rows), rtol=0, atol=1e-6)
+    tensor = th.as_tensor(rows)
+    a, b = own.value_input_from_obs(tensor), derived.value_input_from_obs(tensor)
+    assert isinstance(b, th.Tensor) and b.dtype == tensor.dtype
+    np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-6)
 
 
 @pytest.mark.parametrize("mode", ["tdmpc", "dmpc"])

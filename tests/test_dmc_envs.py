@@ -24,7 +24,7 @@ from dmc_envs import model as mj
 from dmc_envs.cartpole_env import DMCCartPoleEnv
 from dmc_envs.prediction import DMCCartPolePredictionModel
 from dmc_envs.rewards import dense_reward, sparse_reward
-from sb3_dvmpc.mpc.interface import check_prediction_model
+from sb3_dvmpc.mpc.interface import ModelView, check_prediction_model
 
 SPARSE_ID = "dmc_envs:DMC/CartPoleSwingUpSparse-v0"
 DENSE_ID = "dmc_envs:DMC/CartPoleSwingUp-v0"
@@ -195,7 +195,7 @@ def test_observation_is_what_the_model_reads(env: DMCCartPoleEnv) -> None:
     model = env.prediction_model()
     check_prediction_model(model)
     obs, *_ = env.step(np.array([0.4]))
-    x0, ref = model.split_observation(obs.astype(float), horizon=20)
+    x0, ref = ModelView(model).split_observation(obs.astype(float), horizon=20)
     s = env.plant_state
     np.testing.assert_allclose(x0, [s[0], s[1], math.atan2(math.sin(s[2]), math.cos(s[2])), s[3]], atol=1e-5)
     assert ref.shape == (21, 0) and model.obs_dim == obs.shape[0]

@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from sb3_dvmpc.mpc import MpcSettings, MpcSolver, PredictionModel, check_prediction_model
+from sb3_dvmpc.mpc.interface import ModelView
 from ugv_envs.model import control_point
 from ugv_envs.prediction import UGVPredictionModel
 
@@ -29,7 +30,7 @@ def test_implements_the_protocol_and_pickles() -> None:
 
 def test_split_observation_places_the_control_point_at_the_error() -> None:
     env = _env(path="random")
-    model = env.unwrapped.prediction_model()
+    model = ModelView(env.unwrapped.prediction_model())  # the numpy form of observation_function
     obs, _ = env.reset(seed=3)
     x0, ref = model.split_observation(obs, 20)
     px, py = control_point(x0, model.params)
@@ -51,7 +52,7 @@ def test_reference_rates_by_hand() -> None:
     obs = np.concatenate([[0.1, -0.2, 0.05, 0.4, 0.3], [0.45, 0.2], preview])
     chord = 2 * 2 * np.sin(0.025 / 2) / 0.1  # |P_(k+1) - P_k| / dt on the circle
     for horizon in (2, 4):
-        _, ref = model.split_observation(obs, horizon)
+        _, ref = ModelView(model).split_observation(obs, horizon)
         np.testing.assert_allclose(ref[:, 3], chord, rtol=1e-6)
         np.testing.assert_allclose(ref[:, 4], 0.25, rtol=1e-6)
     # The value input: the command (0.45, 0.2) relative to those rates.
@@ -87,7 +88,7 @@ def test_value_input_torch_matches_numpy() -> None:
 def test_value_input_and_reward_match_the_env() -> None:
     for reward in ("dense", "sparse"):
         env = _env(path="random", reward=reward)
-        model = env.unwrapped.prediction_model()
+        model = ModelView(env.unwrapped.prediction_model())
         x, u, r = ca.SX.sym("x", 5), ca.SX.sym("u", 2), ca.SX.sym("r", model.nr)
         value_input = ca.Function("s", [x, r], [model.value_input(x, r)])
         reward_fn = ca.Function("rw", [x, u, r], [model.reward(x, u, r)])
@@ -104,20 +105,21 @@ def test_value_input_and_reward_match_the_env() -> None:
 def test_shifted_plan_state_matches_the_next_observation_at_tau_zero() -> None:
     """At tau = 0 the nominal model is the plant, so the shifted plan's state 1 is the next initial state."""
     env = _env(path="curves")
-    model = env.unwrapped.prediction_model()
-    solver = MpcSolver(model, MpcSettings(mode="expert"))
+    model = ModelView(env.unwrapped.prediction_model())
+    solver = MpcSolver(model.model, MpcSettings(mode="expert"))
+    shift = model.shift_function(20)
     obs, _ = env.reset(seed=0)
     for k in range(30):
         result = solver.step(obs, episode_start=k == 0)
         next_obs, *_ = env.step(result.action)
-        shifted = model.shift_state(result.x_plan[1:], obs, next_obs)
+        shifted = np.array(shift(result.x_plan[1:].T, obs, next_obs)).T  # (20, 5)
         x0_next, _ = model.split_observation(next_obs, 20)
         np.testing.assert_allclose(shifted[0], x0_next, atol=1e-4)
         obs = next_obs
 
 
 def test_actions_by_hand() -> None:
-    model = UGVPredictionModel()
+    model = ModelView(UGVPredictionModel())  # action_from_plan: the numpy form of action_function
     # v0 + a dt = 0.5 + 1 * 0.1 = 0.6 m/s -> (0.6 - 0.25) / 0.75; omega 0.2 + 3 * 0.1 = 0.5 -> 0.5 / 1.5.
     np.testing.assert_allclose(
         model.action_from_plan(np.array([0, 0, 0, 0.5, 0.2]), np.array([1.0, 3.0])), [0.35 / 0.75, 1 / 3]
@@ -142,25 +144,27 @@ def test_mirror_maps_make_the_mpc_equivariant() -> None:
         np.testing.assert_allclose(model.mirror_obs(model.mirror_obs(obs)), obs)
 
 
-def test_casadi_fast_path_matches_the_numpy_maps() -> None:
-    """observation_function, shift_function and action_function (the solver's fused path) equal their numpy maps."""
+def test_shift_function_re_expresses_a_plan_in_the_next_frame() -> None:
+    """Positions rotate into preview pose 1's frame by hand; headings move by dpsi and whole turns, the first one to
+    within pi of the next observation's heading error (plans some turns away re-wrap too)."""
     env = _env(path="random")
     model = env.unwrapped.prediction_model()
-    shift, act = model.shift_function(21), model.action_function()
+    shift = model.shift_function(21)
     rng = np.random.default_rng(0)
     obs, _ = env.reset(seed=2)
     for _ in range(10):
         next_obs, *_ = env.step(rng.uniform(-1, 1, 2))
-        for horizon in (5, 20):
-            x0, ref = model.split_observation(next_obs, horizon)
-            fx0, fref = model.observation_function(horizon)(next_obs)
-            np.testing.assert_allclose(np.array(fx0).ravel(), x0, atol=1e-12)
-            np.testing.assert_allclose(np.array(fref).T, ref, atol=1e-12)
         x = rng.normal(size=(21, 5))
-        x[:, 2] += rng.uniform(-10, 10)  # headings some turns away: the 2 pi re-wrapping too
-        np.testing.assert_allclose(np.array(shift(x.T, obs, next_obs)).T, model.shift_state(x, obs, next_obs), atol=1e-12)
-        u = rng.uniform(-5, 5, 2)  # beyond the bounds at times: the clipping too
-        np.testing.assert_allclose(np.array(act(x0, u)).ravel(), model.action_from_plan(x0, u), atol=1e-12)
+        x[:, 2] += rng.uniform(-10, 10)
+        out = np.array(shift(x.T, obs, next_obs)).T  # (21, 5)
+        dx, dy, dpsi = obs[7:10].astype(float)  # preview pose 1, as CasADi reads it (float64)
+        c, s = np.cos(dpsi), np.sin(dpsi)
+        np.testing.assert_allclose(out[:, 0], c * (x[:, 0] - dx) + s * (x[:, 1] - dy), atol=1e-12)
+        np.testing.assert_allclose(out[:, 1], -s * (x[:, 0] - dx) + c * (x[:, 1] - dy), atol=1e-12)
+        turns = (x[:, 2] - dpsi - out[:, 2]) / (2 * np.pi)
+        np.testing.assert_allclose(turns, np.round(turns[0]), atol=1e-9)  # one whole number of turns for the plan
+        assert abs(out[0, 2] - next_obs[2]) <= np.pi + 1e-9
+        np.testing.assert_array_equal(out[:, 3:], x[:, 3:])
         obs = next_obs
     with pytest.raises(ValueError, match="1..20"):
         model.observation_function(21)

@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from sb3_dvmpc.mpc import QP_SOLVERS, CostBuilder, MpcResult, MpcSettings, MpcSolver, ValueNet, ValueSpec, flat_parameters
+from sb3_dvmpc.mpc.interface import ModelView
 from ugv_envs.prediction import UGVPredictionModel
 
 SPEC = ValueSpec(5, (64, 64), input_scale=UGVPredictionModel.value_input_scale, output_scale=2.0)
@@ -140,7 +141,7 @@ def test_sqp_iterations_reduce_the_exact_objective() -> None:
     xs, us, ref, th = ca.MX.sym("x", 5, 21), ca.MX.sym("u", 2, 20), ca.MX.sym("r", model.nr, 21), ca.MX.sym("t", SPEC.n_params)
     objective = ca.Function("J", [xs, us, ref, th], [builder.objective(xs, us, ref, th)])
     theta = _theta(3)
-    _, refs = model.split_observation(obs, 20)
+    _, refs = ModelView(model).split_observation(obs, 20)
     costs = []
     for iterations in (1, 2, 4, 8):
         solver = _solver(cold_start_iterations=iterations, mu=1e-2)
@@ -302,17 +303,16 @@ def test_a_failed_warm_step_falls_back_to_the_shifted_plan() -> None:
     result = solver.step(obs)
     assert result.warm_started and not result.success and solver.n_failures == 1
     np.testing.assert_allclose(result.u_plan, np.vstack([previous.u_plan[1:], previous.u_plan[-1:]]), atol=1e-12)
-    x0, _ = solver.model.split_observation(obs, 20)
-    np.testing.assert_allclose(result.action, solver.model.action_from_plan(x0, result.u_plan[0]), atol=1e-12)
+    view = ModelView(solver.model)
+    x0, _ = view.split_observation(obs, 20)
+    np.testing.assert_allclose(result.action, view.action_from_plan(x0, result.u_plan[0]), atol=1e-12)
 
 
 class _CasadiOnlyModel(UGVPredictionModel):
-    """The UGV model without its numpy forms: the solver's view derives them from the CasADi maps."""
+    """The UGV model without its one numpy form (the value input): the solver's view derives it from the CasADi maps,
+    as it does the others for every packaged robot."""
 
-    split_observation = None
-    action_from_plan = None
     value_input_from_obs = None
-    shift_state = None
 
 
 @pytest.mark.parametrize("mode", ["tdmpc", "dmpc"])

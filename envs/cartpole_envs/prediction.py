@@ -1,8 +1,9 @@
 """The cart-pole's prediction model: what an MPC needs to plan for it (the ``sb3_dvmpc.mpc`` interface).
 
 This implements ``sb3_dvmpc.mpc.interface.PredictionModel`` structurally, and its ``OptionalMembers`` (Expert's, the
-continuous dynamics, the residuals, the shift, the hints, the mirror maps, and numpy forms of the CasADi maps, which
-the stored benchmark runs were computed with); it does not import ``sb3_dvmpc``.
+continuous dynamics, the residuals, the shift, the hints, the mirror maps, the safe action, and the value input of
+observation batches as numpy or torch, the critic's own form); it does not import ``sb3_dvmpc``. Each map of a
+control step is written once, in CasADi: the MPC evaluates it on numpy from there.
 
 Frames and states
 -----------------
@@ -12,7 +13,7 @@ state is the nominal model's ``x = [x, x_dot, theta, theta_dot]`` with ``theta =
 observation, and its input the force ``u = [F]`` in N. The nominal model has no actuator lag, so the plant's lagged
 force ``obs[5]`` is not part of it; the action is the first planned force itself (normalised).
 
-The observation wraps the angle and a plan does not, so :meth:`shift_state` shifts a plan's angles by a multiple of
+The observation wraps the angle and a plan does not, so :meth:`shift_function` shifts a plan's angles by a multiple of
 ``2 pi`` to meet the next observation's (the frame itself does not move): a warm start stays consistent when the pole
 swings through the bottom, where ``atan2`` jumps.
 
@@ -42,6 +43,7 @@ import numpy as np
 from cartpole_envs import symmetry
 from cartpole_envs.model import NU, NX, CartPoleParams, casadi_discrete_dynamics, casadi_dynamics
 from cartpole_envs.rewards import REWARD_FUNCTIONS, REWARD_TYPES, dense_residuals
+from robot_common.angles import nearest_turns
 
 VALUE_INDEX: tuple[int, ...] = (0, 1, 2, 3, 4)
 """Observation entries that form the value input (the energy error follows them, see the module docstring)."""
@@ -164,16 +166,6 @@ class CartPolePredictionModel:
         if not 1 <= horizon <= self.max_horizon:
             raise ValueError(f"horizon={horizon} is outside the allowed range 1..{self.max_horizon}.")
 
-    def split_observation(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
-        """Initial MPC state ``[x, x_dot, atan2(sin, cos), theta_dot]`` ``(4,)`` and the (empty) references
-        ``(N+1, 0)``."""
-        self._check_horizon(horizon)
-        obs = np.asarray(obs, dtype=float)
-        if obs.shape != (self.obs_dim,):
-            raise ValueError(f"observation has shape {obs.shape}; expected ({self.obs_dim},).")
-        x0 = np.array([obs[0], obs[3], math.atan2(obs[2], obs[1]), obs[4]])
-        return x0, np.zeros((horizon + 1, 0))
-
     # ---- the task ------------------------------------------------------------------------------------------------
 
     @staticmethod
@@ -228,32 +220,11 @@ class CartPolePredictionModel:
 
     # ---- actions and the warm start ------------------------------------------------------------------------------
 
-    def action_from_plan(self, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
-        """The normalised first planned force ``F_0 / force_max``, clipped to [-1, 1]."""
-        del x0
-        a = float(u0[0]) / self.params.force_max
-        return np.array([min(max(a, -1.0), 1.0)])
-
     def safe_action(self, x0: np.ndarray) -> np.ndarray:
         """Brake the cart: the force that would stop it within one period, within the limit (keeps it on the rail)."""
         p = self.params
         a = -p.total_mass * float(x0[1]) / p.dt / p.force_max
         return np.array([min(max(a, -1.0), 1.0)])
-
-    def shift_state(self, x: np.ndarray, obs_prev: np.ndarray, obs_next: np.ndarray) -> np.ndarray:
-        """States ``(K, 4)`` (or ``(4,)``) in the next observation's angle convention.
-
-        The frame is fixed, so only the angles change: all are shifted by the multiple of ``2 pi`` that brings the
-        first row's nearest to ``obs_next``'s angle ``atan2(sin, cos)``.
-        """
-        if len(obs_prev) != self.obs_dim or len(obs_next) != self.obs_dim:
-            raise ValueError(f"observations must have length {self.obs_dim}.")
-        x = np.array(x, dtype=float, copy=True)
-        first = float(x[0, 2] if x.ndim == 2 else x[2])
-        # floor(a + 1/2) rather than round(a) (half to even): the rule shift_function can write in CasADi.
-        turns = math.floor((first - math.atan2(float(obs_next[2]), float(obs_next[1]))) / (2 * math.pi) + 0.5)
-        x[..., 2] -= 2 * math.pi * turns
-        return x
 
     # ---- symmetry (optional members of the interface: the replay buffer's mirror augmentation) ---------------------
 
@@ -265,26 +236,32 @@ class CartPolePredictionModel:
         """The mirror image of actions ``(..., 1)``: the force negated (``cartpole_envs.symmetry``)."""
         return symmetry.mirror_action(action)
 
-    # ---- the CasADi maps of a control step (required, and the optional shift; the numpy forms above agree with them) -
+    # ---- the CasADi maps of a control step (required, and the optional shift) --------------------------------------
 
     def observation_function(self, horizon: int) -> ca.Function:
-        """``split_observation`` as ``Function([obs (7,)], [x0 (4,), ref (0, horizon + 1)])``."""
+        """``Function([obs (7,)], [x0 (4,), ref (0, horizon + 1)])``: the initial MPC state ``[x, x_dot, atan2(sin,
+        cos), theta_dot]`` and the (empty) references."""
         self._check_horizon(horizon)
         obs = ca.SX.sym("obs", self.obs_dim)
         x0 = ca.vertcat(obs[0], obs[3], ca.atan2(obs[2], obs[1]), obs[4])
         return ca.Function("split_observation", [obs], [x0, ca.SX(0, horizon + 1)], ["obs"], ["x0", "ref"])
 
     def shift_function(self, n_states: int) -> ca.Function:
-        """``shift_state`` as ``Function([x (4, n_states), obs_prev, obs_next], [x (4, n_states)])``, states as
-        columns."""
+        """``Function([x (4, n_states), obs_prev, obs_next], [x (4, n_states)])``, states as columns: a plan in the
+        next observation's angle convention.
+
+        The frame is fixed, so only the angles change: all are shifted by the multiple of ``2 pi`` that brings the
+        first one nearest to ``obs_next``'s angle ``atan2(sin, cos)`` (``robot_common.angles.nearest_turns``).
+        """
         x = ca.SX.sym("x", NX, n_states)
         obs_prev, obs_next = ca.SX.sym("obs_prev", self.obs_dim), ca.SX.sym("obs_next", self.obs_dim)
-        turns = ca.floor((x[2, 0] - ca.atan2(obs_next[2], obs_next[1])) / (2 * math.pi) + 0.5)
+        turns = nearest_turns(x[2, 0], ca.atan2(obs_next[2], obs_next[1]))
         out = ca.vertcat(x[:2, :], x[2, :] - 2 * math.pi * turns, x[3:, :])
         return ca.Function("shift_state", [x, obs_prev, obs_next], [out], ["x", "obs_prev", "obs_next"], ["x_shifted"])
 
     def action_function(self) -> ca.Function:
-        """``action_from_plan`` as ``Function([x0 (4,), u0 (1,)], [action (1,)])``."""
+        """``Function([x0 (4,), u0 (1,)], [action (1,)])``: the normalised first planned force ``F_0 / force_max``,
+        clipped to [-1, 1]."""
         x0, u0 = ca.SX.sym("x0", NX), ca.SX.sym("u0", NU)
         action = ca.fmin(ca.fmax(u0 / self.params.force_max, -1.0), 1.0)
         return ca.Function("action_from_plan", [x0, u0], [action], ["x0", "u0"], ["action"])

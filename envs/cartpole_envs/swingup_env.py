@@ -12,6 +12,7 @@ from gymnasium import spaces
 from cartpole_envs.model import LAG_SUBSTEPS, CartPoleParams, action_to_force, energy, plant_step, speed_bounds
 from cartpole_envs.rewards import REWARD_FUNCTIONS, REWARD_TYPES, WORST_REWARD, in_target
 from cartpole_envs.symmetry import OBS_DIM
+from robot_common.angles import wrap_angle
 
 RENDER_MODES: tuple[str, ...] = ("rgb_array",)
 """Allowed values of the ``render_mode`` argument (or ``None``)."""
@@ -299,7 +300,7 @@ class CartPoleSwingUpEnv(gym.Env):
 
     def _info(self, penalty: float) -> dict[str, Any]:
         s = self._s
-        theta = float(math.atan2(math.sin(s[2]), math.cos(s[2])))
+        theta = wrap_angle(float(s[2]))
         return {
             "theta": theta,
             "upright": bool(in_target(float(s[0]), math.cos(s[2]))),

@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from robot_common.angles import wrap_angle
+
 N_ERR: int = 5
 """Number of error-state entries ``[x_e, y_e, psi_e, v, omega]`` at the start of the observation."""
 ERR_SLICE: slice = slice(0, N_ERR)
@@ -51,11 +53,6 @@ def preview_view(obs: Any) -> Any:
     """The preview of observations ``(..., obs_dim)`` as ``(..., P, 3)`` rows ``(dx_j, dy_j, dpsi_j)`` (a view)."""
     p = preview_steps_from_dim(obs.shape[-1])
     return obs[..., PREVIEW_START:].reshape(*obs.shape[:-1], p, 3)
-
-
-def wrap_angle(angle: Any) -> Any:
-    """Wrap angles to ``(-pi, pi]`` (``pi`` stays ``pi``, ``-pi`` becomes ``pi``)."""
-    return np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
 
 
 def frenet_error(pose: Any, ref_pose: Any, l: float) -> np.ndarray:  # noqa: E741 (the paper names it l)

@@ -1,8 +1,9 @@
 """The UGV's prediction model: what an MPC needs to plan for the robot (the ``sb3_dvmpc.mpc`` interface).
 
 This implements ``sb3_dvmpc.mpc.interface.PredictionModel`` structurally, and its ``OptionalMembers`` (Expert's, the
-continuous dynamics, the residuals, the shift, the hints, the mirror maps, and numpy forms of the CasADi maps, which
-the stored benchmark runs were computed with); it does not import ``sb3_dvmpc``.
+continuous dynamics, the residuals, the shift, the hints, the mirror maps, the safe action, and the value input of
+observation batches as numpy or torch, the critic's own form); it does not import ``sb3_dvmpc``. Each map of a
+control step is written once, in CasADi: the MPC evaluates it on numpy from there.
 
 Frames and states
 -----------------
@@ -37,6 +38,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from robot_common.angles import nearest_turns, wrap_angle
 from ugv_envs import symmetry
 from ugv_envs.frenet import CMD_SLICE, PREVIEW_START
 from ugv_envs.model import NU, NX, UnicycleParams, casadi_discrete_dynamics, casadi_dynamics, command_to_action
@@ -150,32 +152,6 @@ class UGVPredictionModel:
         """One control period of the nominal unicycle, ``Function([x (5), u (2)], [x_next (5)])``, by RK4."""
         return casadi_discrete_dynamics(self.params)
 
-    def _check_obs(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs, dtype=float)
-        if obs.shape != (self.obs_dim,):
-            raise ValueError(
-                f"observation has shape {obs.shape}; expected ({self.obs_dim},) (preview_steps={self.preview_steps})."
-            )
-        return obs
-
-    def split_observation(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
-        """Initial MPC state ``(5,)`` (axle centre in the reference frame, last command) and references ``(N+1, 5)``:
-        the preview poses and the reference's rates after each (see the module)."""
-        if not 1 <= horizon <= self.preview_steps:
-            raise ValueError(f"horizon={horizon} is outside the allowed range 1..{self.preview_steps} (the preview length).")
-        obs = self._check_obs(obs)
-        x_e, y_e, psi_e = obs[0], obs[1], obs[2]
-        l = self.params.l  # noqa: E741
-        x0 = np.array([x_e - l * math.cos(psi_e), y_e - l * math.sin(psi_e), psi_e, obs[CMD_SLICE][0], obs[CMD_SLICE][1]])
-        n_poses = min(horizon + 1, self.preview_steps)  # poses 1..n_poses after the current one (0)
-        poses = np.zeros((n_poses + 1, 3))  # (n_poses + 1, 3)
-        poses[1:] = obs[PREVIEW_START : PREVIEW_START + 3 * n_poses].reshape(n_poses, 3)
-        step = np.diff(poses, axis=0)  # (n_poses, 3): the step after each pose
-        rates = np.column_stack([np.hypot(step[:, 0], step[:, 1]), step[:, 2]]) / self.params.dt
-        if n_poses == horizon:  # the preview ends at stage N: it keeps the rate before it
-            rates = np.vstack([rates, rates[-1:]])
-        return x0, np.hstack([poses[: horizon + 1], rates[: horizon + 1]])
-
     # ---- the task ------------------------------------------------------------------------------------------------
 
     def _frenet(self, x: Any, ref: Any) -> tuple[Any, Any, Any]:
@@ -185,7 +161,7 @@ class UGVPredictionModel:
         dy = x[1] + l * ca.sin(x[2]) - ref[1]
         c, s = ca.cos(ref[2]), ca.sin(ref[2])
         dpsi = x[2] - ref[2]
-        return c * dx + s * dy, -s * dx + c * dy, ca.atan2(ca.sin(dpsi), ca.cos(dpsi))
+        return c * dx + s * dy, -s * dx + c * dy, wrap_angle(dpsi)
 
     def value_input(self, x: ca.SX, ref: ca.SX) -> ca.SX:
         """``[x_e, y_e, psi_e, v - v_r, omega - omega_r]`` of a predicted state w.r.t. its stage reference (without
@@ -234,16 +210,7 @@ class UGVPredictionModel:
         p = self.params
         return p.x_lb, p.x_ub, p.u_lb, p.u_ub
 
-    # ---- actions and the warm start ------------------------------------------------------------------------------
-
-    def action_from_plan(self, x0: np.ndarray, u0: np.ndarray) -> np.ndarray:
-        """The normalised next command ``command_to_action([v0 + a0 dt, omega0 + alpha0 dt])``, clipped to [-1, 1]."""
-        p = self.params
-        # Scalar arithmetic: this runs every control step, where numpy's per-call overhead dominates.
-        v_mid, v_half = 0.5 * (p.v_max + p.v_min), 0.5 * (p.v_max - p.v_min)
-        a_v = (float(x0[3]) + float(u0[0]) * p.dt - v_mid) / v_half
-        a_w = (float(x0[4]) + float(u0[1]) * p.dt) / p.omega_max
-        return np.array([min(max(a_v, -1.0), 1.0), min(max(a_w, -1.0), 1.0)])
+    # ---- the fallback action -------------------------------------------------------------------------------------
 
     def safe_action(self, x0: np.ndarray) -> np.ndarray:
         """Brake: move both commands toward zero at the acceleration limits."""
@@ -263,31 +230,12 @@ class UGVPredictionModel:
         """The mirror image of actions ``(..., 2)``: the turn command negated (``ugv_envs.symmetry``)."""
         return symmetry.mirror_action(action)
 
-    def shift_state(self, x: np.ndarray, obs_prev: np.ndarray, obs_next: np.ndarray) -> np.ndarray:
-        """Re-express states ``(K, 5)`` from ``obs_prev``'s reference frame in the next one.
-
-        The reference is time-parameterised, so the next frame is ``obs_prev``'s preview pose 1. Headings are then
-        shifted by a multiple of 2 pi so that the first row's is nearest to ``obs_next``'s (wrapped) heading error,
-        so that a plan compares with the next initial state although the observation wraps angles.
-        """
-        if len(obs_prev) != self.obs_dim or len(obs_next) != self.obs_dim:
-            raise ValueError(f"observations must have length {self.obs_dim} (preview_steps={self.preview_steps}).")
-        dx, dy, dpsi = obs_prev[PREVIEW_START : PREVIEW_START + 3].tolist()
-        x = np.array(x, dtype=float, copy=True)
-        c, s = math.cos(dpsi), math.sin(dpsi)
-        # Row vectors [x - dx, y - dy] times [[c, -s], [s, c]] give [c px + s py, -s px + c py]: one product and one
-        # sum for every state (this runs every control step, where numpy's per-call overhead dominates).
-        affine = np.array(((c, -s), (s, c), (-(c * dx + s * dy), s * dx - c * dy)))
-        x[..., :2] = x[..., :2] @ affine[:2] + affine[2]
-        first = float(x[0, 2] if x.ndim == 2 else x[2]) - dpsi
-        # floor(a + 1/2) rather than round(a) (half to even): the rule shift_function can write in CasADi.
-        x[..., 2] -= dpsi + 2 * math.pi * math.floor((first - float(obs_next[2])) / (2 * math.pi) + 0.5)
-        return x
-
-    # ---- the CasADi maps of a control step (required, and the optional shift; the numpy forms above agree with them) -
+    # ---- the CasADi maps of a control step (required, and the optional shift) --------------------------------------
 
     def observation_function(self, horizon: int) -> ca.Function:
-        """``split_observation`` as ``Function([obs (obs_dim,)], [x0 (5,), ref (5, horizon + 1)])``."""
+        """``Function([obs (obs_dim,)], [x0 (5,), ref (5, horizon + 1)])``: the initial MPC state (the axle centre in
+        the reference frame, the last command) and the references (the preview poses and the reference's rates after
+        each, see the module)."""
         if not 1 <= horizon <= self.preview_steps:
             raise ValueError(f"horizon={horizon} is outside the allowed range 1..{self.preview_steps} (the preview length).")
         obs = ca.SX.sym("obs", self.obs_dim)
@@ -304,20 +252,27 @@ class UGVPredictionModel:
         return ca.Function("split_observation", [obs], [x0, ref], ["obs"], ["x0", "ref"])
 
     def shift_function(self, n_states: int) -> ca.Function:
-        """``shift_state`` as ``Function([x (5, n_states), obs_prev, obs_next], [x (5, n_states)])``, states as
-        columns."""
+        """``Function([x (5, n_states), obs_prev, obs_next], [x (5, n_states)])``, states as columns: a plan re-expressed
+        from ``obs_prev``'s reference frame in the next one.
+
+        The reference is time-parameterised, so the next frame is ``obs_prev``'s preview pose 1. Headings are then
+        shifted by the multiple of 2 pi that puts the first one nearest to ``obs_next``'s (wrapped) heading error
+        (``robot_common.angles.nearest_turns``), so that a plan compares with the next initial state although the
+        observation wraps angles.
+        """
         x = ca.SX.sym("x", NX, n_states)
         obs_prev, obs_next = ca.SX.sym("obs_prev", self.obs_dim), ca.SX.sym("obs_next", self.obs_dim)
         dx, dy, dpsi = obs_prev[PREVIEW_START], obs_prev[PREVIEW_START + 1], obs_prev[PREVIEW_START + 2]
         c, s = ca.cos(dpsi), ca.sin(dpsi)
         px, py = x[0, :] - dx, x[1, :] - dy
-        turns = ca.floor((x[2, 0] - dpsi - obs_next[2]) / (2 * math.pi) + 0.5)
+        turns = nearest_turns(x[2, 0] - dpsi, obs_next[2])
         psi = x[2, :] - (dpsi + 2 * math.pi * turns)
         out = ca.vertcat(c * px + s * py, -s * px + c * py, psi, x[3:, :])
         return ca.Function("shift_state", [x, obs_prev, obs_next], [out], ["x", "obs_prev", "obs_next"], ["x_shifted"])
 
     def action_function(self) -> ca.Function:
-        """``action_from_plan`` as ``Function([x0 (5,), u0 (2,)], [action (2,)])``."""
+        """``Function([x0 (5,), u0 (2,)], [action (2,)])``: the normalised next command ``command_to_action([v0 + a0 dt,
+        omega0 + alpha0 dt])``, clipped to [-1, 1]."""
         p = self.params
         x0, u0 = ca.SX.sym("x0", NX), ca.SX.sym("u0", NU)
         action = command_to_action(ca.vertcat(x0[3] + u0[0] * p.dt, x0[4] + u0[1] * p.dt), p)

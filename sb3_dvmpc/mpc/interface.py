@@ -132,8 +132,8 @@ class OptionalMembers(Protocol):
         ...
 
     # Numpy forms of the required CasADi maps, default: derived from them (:class:`ModelView`). A model may give its
-    # own (the packaged robots do, as the figures in benchmarks/results were computed with them); each must agree with
-    # the CasADi map.
+    # own where speed asks for it; each must agree with the CasADi map. The packaged robots give value_input_from_obs
+    # alone: the critic reads it on every training batch, as torch tensors.
     def split_observation(self, obs: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
         """``observation_function`` on one observation: ``x0 (nx,)`` and the stage references ``(horizon + 1, nr)``."""
         ...

@@ -12,12 +12,15 @@ the training reward's shift:
   episodes every ``--every`` DMC steps and at the start. One process per (task, seed) on ``--workers`` processes; each
   run is stored in ``--runs`` (``<task>_seed<k>.json``, ``.partial.json`` while it runs) and a stored run with the
   same settings is reused. The table puts TD-MPC's per-seed range beside (:data:`TDMPC_PUBLISHED`).
+* **sac** (``learning --algo sac``): SAC from its zoo entry (``zoo_configs/sac.yml``), the same budget, curve and
+  episodes, 3 seeds by default: the same-run model-free baseline (``sac_<task>_seed<k>.json`` in ``--runs``).
 
 Examples::
 
     python benchmarks/dmc_cartpole.py untrained                           # the untrained table
     python benchmarks/dmc_cartpole.py learning --tasks swingup_sparse     # train 5 seeds of 100k DMC steps, tabulate
     python benchmarks/dmc_cartpole.py learning --no-train                 # tabulate the stored runs (partial ones too)
+    python benchmarks/dmc_cartpole.py learning --algo sac                 # SAC's 3 seeds, tabulated beside DVMPC's
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ import torch as th
 
 from dmc_envs.prediction import DMCCartPolePredictionModel
 from dvmpc_experiments import plotting
-from dvmpc_experiments.cartpole import entry_hyperparams, eval_agent, package_defaults, stored, write_json
+from dvmpc_experiments.cartpole import config_entry, entry_hyperparams, eval_agent, package_defaults, stored, write_json
 from dvmpc_experiments.report import jsonable, table
 from sb3_dvmpc.evaluation import CurveCallback, run_episode
 from sb3_dvmpc.zoo import build_model
@@ -104,10 +107,12 @@ def untrained(tasks: list[str], workers: int) -> dict[str, dict[str, dict[str, l
 # ---- learning --------------------------------------------------------------------------------------------------------
 
 
-def hyperparams(task: str, variant: dict[str, Any]) -> dict[str, Any]:
+def hyperparams(task: str, variant: dict[str, Any], algo: str = "dvmpc") -> dict[str, Any]:
     """The zoo entry's hyperparameters with a variant's: ``"policy_kwargs"`` merged into the entry's, ``"model"`` the
     keyword arguments of the task's prediction model (e.g. ``{"value_energy": true}``), any other key a DVMPC
-    argument (e.g. ``{"gate_every": 0}``)."""
+    argument (e.g. ``{"gate_every": 0}``); for SAC, the variant's keys replace the entry's (``policy_kwargs`` merged)."""
+    if algo != "dvmpc":
+        return entry_hyperparams(algo, ENV_IDS[task], variant, {})
     kwargs = dict(variant.get("policy_kwargs", {}))
     if variant.get("model"):
         reward = "sparse" if task == "swingup_sparse" else "dense"
@@ -116,24 +121,30 @@ def hyperparams(task: str, variant: dict[str, Any]) -> dict[str, Any]:
     return entry_hyperparams("dvmpc", ENV_IDS[task], {**algo, "policy_kwargs": kwargs}, {})
 
 
-def signature(task: str, steps: int, every: int, variant: dict[str, Any] | None = None) -> dict[str, Any]:
+def signature(task: str, steps: int, every: int, variant: dict[str, Any] | None = None, algo: str = "dvmpc") -> dict:
     """What a stored run must match to be reused (the zoo entry, any variant and the package's defaults included, so
-    that a changed entry or default reruns it)."""
+    that a changed entry or default reruns it; for SAC its zoo entry and the variant)."""
+    if algo != "dvmpc":
+        sig = {"algo": algo, "task": task, "dmc_steps": steps, "every": every, "eval_seeds": list(EVAL_SEEDS),
+               "config_entry": config_entry(algo, ENV_IDS[task])}  # fmt: skip
+        return {**sig, "variant": variant} if variant else sig
     entry = hyperparams(task, variant or {})
     sig = {"task": task, "dmc_steps": steps, "every": every, "eval_seeds": list(EVAL_SEEDS), "policy_kwargs": repr(entry),
            "defaults": jsonable(package_defaults())}  # fmt: skip
     return {**sig, "variant": variant} if variant else sig
 
 
-def run_path(runs: Path, task: str, seed: int, partial: bool = False) -> Path:
-    return runs / f"{task}_seed{seed}{'.partial' if partial else ''}.json"
+def run_path(runs: Path, task: str, seed: int, partial: bool = False, algo: str = "dvmpc") -> Path:
+    prefix = "" if algo == "dvmpc" else f"{algo}_"
+    return runs / f"{prefix}{task}_seed{seed}{'.partial' if partial else ''}.json"
 
 
-def train_seed(task: str, seed: int, steps: int, every: int, runs: str, variant: dict[str, Any] | None = None) -> dict:
-    """Train one seed from the zoo entry (and a variant's changes) with a DMC-return curve; store it in ``runs`` and
-    return it."""
+def train_seed(task: str, seed: int, steps: int, every: int, runs: str, variant: dict[str, Any] | None = None,
+               algo: str = "dvmpc") -> dict:  # fmt: skip
+    """Train one seed of ``algo`` from its zoo entry (and a variant's changes) with a DMC-return curve; store it in
+    ``runs`` and return it."""
     th.set_num_threads(1)
-    sig, partial = signature(task, steps, every, variant), run_path(Path(runs), task, seed, partial=True)
+    sig, partial = signature(task, steps, every, variant, algo), run_path(Path(runs), task, seed, True, algo)
 
     def point(m: Any) -> dict[str, Any]:
         returns = dmc_returns(eval_agent(m), ENV_IDS[task])
@@ -142,14 +153,14 @@ def train_seed(task: str, seed: int, steps: int, every: int, runs: str, variant:
         return {"returns": returns}
 
     with tempfile.TemporaryDirectory() as logs:
-        model = build_model("dvmpc", ENV_IDS[task], logs, seed=seed, hyperparams=hyperparams(task, variant or {}))
+        model = build_model(algo, ENV_IDS[task], logs, seed=seed, hyperparams=hyperparams(task, variant or {}, algo) or None)
         curve = CurveCallback(every // ACTION_REPEAT, point, at_start=True, timed=True)
         t0 = time.perf_counter()
         model.learn(steps // ACTION_REPEAT, callback=curve)
         wall = time.perf_counter() - t0
     result = {"signature": sig, "seed": seed, "complete": True, "curve": _in_dmc_steps(curve.points),
               "train_wall_s": wall - curve.eval_time, "eval_wall_s": curve.eval_time}  # fmt: skip
-    write_json(run_path(Path(runs), task, seed), result)
+    write_json(run_path(Path(runs), task, seed, algo=algo), result)
     partial.unlink(missing_ok=True)
     return result
 
@@ -159,22 +170,22 @@ def _in_dmc_steps(points: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def learning(tasks: list[str], seeds: int, steps: int, every: int, runs: Path, workers: int, no_train: bool,
-             variant: dict[str, Any] | None = None) -> dict:  # fmt: skip
-    """Every (task, seed) not stored yet on ``workers`` processes, then each task's runs (``no_train``: stored only,
-    partial ones included); ``variant`` changes the zoo entries (see :func:`hyperparams`)."""
+             variant: dict[str, Any] | None = None, algo: str = "dvmpc") -> dict:  # fmt: skip
+    """Every (task, seed) of ``algo`` not stored yet on ``workers`` processes, then each task's runs (``no_train``:
+    stored only, partial ones included); ``variant`` changes the zoo entries (see :func:`hyperparams`)."""
     runs.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict[int, dict]] = {task: {} for task in tasks}
     with ProcessPoolExecutor(max_workers=workers) as pool:
         futures = {}
         for task in tasks:
-            sig = signature(task, steps, every, variant)
+            sig = signature(task, steps, every, variant, algo)
             for seed in range(seeds):
-                done = stored(run_path(runs, task, seed), sig)
-                done = done or (stored(run_path(runs, task, seed, partial=True), sig) if no_train else None)
+                done = stored(run_path(runs, task, seed, algo=algo), sig)
+                done = done or (stored(run_path(runs, task, seed, True, algo), sig) if no_train else None)
                 if done is not None:
                     results[task][seed] = done
                 elif not no_train:
-                    futures[(task, seed)] = pool.submit(train_seed, task, seed, steps, every, str(runs), variant)
+                    futures[(task, seed)] = pool.submit(train_seed, task, seed, steps, every, str(runs), variant, algo)
         for (task, seed), future in futures.items():
             results[task][seed] = future.result()
             print(f"  {task} seed {seed}: {results[task][seed]['curve'][-1]['returns']}", flush=True)
@@ -212,9 +223,9 @@ def untrained_markdown(result: dict[str, Any]) -> str:
             "Naive and TDMPC on swingup_sparse plan with DMC's dense reward.\n\n" + table(header, rows))  # fmt: skip
 
 
-def learning_markdown(result: dict[str, Any]) -> str:
-    parts = [f"Learning, DMC return (mean of {len(EVAL_SEEDS)} fixed episodes) against DMC steps; TD-MPC: lowest-highest "
-             f"seed ({TDMPC_CITATION})."]  # fmt: skip
+def learning_markdown(result: dict[str, Any], learner: str = "DVMPC (the zoo entries)") -> str:
+    parts = [f"Learning, {learner}: DMC return (mean of {len(EVAL_SEEDS)} fixed episodes) against DMC steps; TD-MPC: "
+             f"lowest-highest seed ({TDMPC_CITATION})."]  # fmt: skip
     for task, s in result.items():
         curves = np.array(s["mean_return_per_seed"])
         rows = [[f"{step:,}", f"{curves[:, i].mean():.0f}", " ".join(f"{v:.0f}" for v in curves[:, i]),
@@ -227,14 +238,19 @@ def learning_markdown(result: dict[str, Any]) -> str:
     return "\n".join(parts)
 
 
-def plot(result: dict[str, Any], path: Path) -> None:
-    """DMC return against DMC steps: every seed, their mean, and TD-MPC's published per-seed range, per task."""
+def plot(result: dict[str, Any], path: Path, sac: dict[str, Any] | None = None) -> None:
+    """DMC return against DMC steps: every seed, their mean, SAC's mean (if run) and TD-MPC's published per-seed range,
+    per task."""
     plt = plotting.pyplot()
     fig, axes = plt.subplots(1, len(result), figsize=(5.5 * len(result), 4), squeeze=False)
     for ax, (task, s) in zip(axes[0], result.items(), strict=True):
         curves = np.array(s["mean_return_per_seed"])
         ax.plot(s["dmc_steps"], curves.T, color="C0", alpha=0.35, lw=0.8)
         ax.plot(s["dmc_steps"], curves.mean(axis=0), color="C0", lw=2, marker="o", label=f"DVMPC ({len(curves)} seeds)")
+        if sac and task in sac:
+            other = np.array(sac[task]["mean_return_per_seed"])
+            label = f"SAC ({len(other)} seeds)"
+            ax.plot(sac[task]["dmc_steps"], other.mean(axis=0), color="C2", lw=2, marker="s", label=label)
         steps = sorted(k for k in s["tdmpc"] if k <= max(s["dmc_steps"]))
         low, high = (np.array([s["tdmpc"][k][i] for k in steps]) for i in (0, 1))
         ax.fill_between(steps, low, high, color="C1", alpha=0.3, label="TD-MPC, lowest-highest seed")
@@ -256,9 +272,12 @@ def write(out: Path, part: str, data: dict[str, Any], command: str) -> str:
     texts = []
     if "untrained" in result:
         texts.append(untrained_markdown(result["untrained"]["data"]))
+    sac = _int_keys(result["sac"]["data"]) if "sac" in result else None
     if "learning" in result:
         texts.append(learning_markdown(_int_keys(result["learning"]["data"])))
-        plot(_int_keys(result["learning"]["data"]), out.with_suffix(".png"))
+        plot(_int_keys(result["learning"]["data"]), out.with_suffix(".png"), sac)
+    if sac:
+        texts.append(learning_markdown(sac, "SAC (its zoo entry, the same-run model-free baseline)"))
     text = "\n\n".join(texts)
     out.with_suffix(".md").write_text(text + "\n")
     return text
@@ -275,7 +294,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--tasks", nargs="+", choices=list(ENV_IDS), default=list(ENV_IDS))
     parser.add_argument("--steps", type=int, default=100_000, help="DMC steps per learning run (5 per env step)")
     parser.add_argument("--every", type=int, default=25_000, help="DMC steps between curve points")
-    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--seeds", type=int, default=None, help="seeds per task (default: 5 DVMPC, 3 SAC)")
+    parser.add_argument("--algo", choices=["dvmpc", "sac"], default="dvmpc", help="the learner of the learning part")
     parser.add_argument("--runs", type=Path, default=RESULTS / "dmc_runs", help="folder of the stored learning runs")
     parser.add_argument("--no-train", action="store_true", help="tabulate the stored runs only (partial ones too)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
@@ -288,9 +308,11 @@ def main(argv: list[str] | None = None) -> None:
     if args.part == "untrained":
         data = untrained(args.tasks, args.workers)
     else:
-        data = learning(args.tasks, args.seeds, args.steps, args.every, args.runs, args.workers, args.no_train, args.variant)
+        seeds = args.seeds or (5 if args.algo == "dvmpc" else 3)
+        data = learning(args.tasks, seeds, args.steps, args.every, args.runs, args.workers, args.no_train, args.variant,
+                        args.algo)  # fmt: skip
     command = "python benchmarks/dmc_cartpole.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    print(write(args.out, args.part, data, command))
+    print(write(args.out, "sac" if args.part == "learning" and args.algo == "sac" else args.part, data, command))
     print(f"\n{time.perf_counter() - t0:.0f} s on {args.workers} workers")
 
 

@@ -290,7 +290,7 @@ def test_every_config_key_is_a_valid_argument(algo: str, tmp_path: Path) -> None
     # Keys RL Zoo consumes itself (env set-up, noise, budget); every other key must be a constructor argument.
     zoo_keys = {"n_timesteps", "n_envs", "normalize", "env_kwargs", "noise_type", "noise_std", "env_wrapper", "callback"}
     ctor = set(inspect.signature(ALGOS[algo].__init__).parameters)
-    for env_id in (ENV, SPARSE_ENV, *CARTPOLE_ENVS):
+    for env_id in (key for key in entries if key != zoo.CONFIG_PACKAGES_KEY):  # DMC's entries too, where a file has them
         entry = entries[env_id]
         unknown = set(entry) - zoo_keys - ctor
         assert not unknown, f"{algo}.yml[{env_id}]: not {ALGOS[algo].__name__} arguments: {sorted(unknown)}"

@@ -52,7 +52,12 @@ EXTRA: dict[str, str] = {
     "dense, N = 5, DMPC": "dvmpc_dense_dmpc_gated",
     "dense, N = 5, without the goal hint": "dvmpc_dense_nohint_gated",
     "dense, N = 5, DMPC, without the goal hint": "dvmpc_dense_dmpc_nohint_gated",
-    "sparse, N = 10, gated with a confirmation of 10 fresh starts": "dmpc_sparse_confirm",
+    "dense, N = 5, gated without the confirmation": "dvmpc_dense_confirm0",
+    "sparse, N = 10, gated without the confirmation": "dmpc_sparse_confirm0",
+    "sparse, N = 40, gated without the confirmation": "dmpc_sparse_n40_gated_confirm0",
+    "dense, N = 5, DMPC, gated without the confirmation": "dvmpc_dense_dmpc_gated_confirm0",
+    "dense, N = 5, without the goal hint, gated without the confirmation": "dvmpc_dense_nohint_gated_confirm0",
+    "dense, N = 5, DMPC, without the goal hint, gated without the confirmation": "dvmpc_dense_dmpc_nohint_gated_confirm0",
     "dense, N = 5, DMPC, ungated": "dvmpc_dense_dmpc",
     "dense, N = 5, without the goal hint, ungated": "dvmpc_dense_nohint",
     "dense, N = 5, DMPC, without the goal hint, ungated": "dvmpc_dense_dmpc_nohint",
@@ -61,7 +66,8 @@ EXTRA: dict[str, str] = {
 """Further stored runs tabulated when present: the gate without its episodes in the replay (``'dvmpc_dense_gate_noreplay:
 dvmpc_dense:{"gate_to_replay": false}'``), the other actor and the goal-less model gated (``dvmpc_dense_dmpc_gated``,
 ``dvmpc_dense_nohint_gated``, ``dvmpc_dense_dmpc_nohint_gated``: the ungated runs' overrides without ``gate_every``);
-the gate's confirmation (``'dmpc_sparse_confirm:dmpc_sparse:{"gate_confirm_episodes": 10}'``);
+the gate without its confirmation (``<learner>_confirm0``, the learner's overrides and ``"gate_confirm_episodes": 0``,
+the default before);
 and the other actor, the goal-less model and no LQR prior, each ungated (``python -m
 dvmpc_experiments.cartpole --variant 'dvmpc_dense_dmpc:dvmpc_dense:{"policy_kwargs": {"mode": "dmpc"}, "gate_every":
 0}'``, ``'dvmpc_dense_nohint:dvmpc_dense:{"goal_hint": false, "gate_every": 0}'``,
@@ -129,6 +135,15 @@ def untrained_row(horizon: int) -> dict[str, Any]:
     return out
 
 
+def gate_settings(run: dict[str, Any]) -> dict[str, int]:
+    """The gate's interval and confirmation starts a stored run was made with (its overrides, else the package defaults
+    it was signed with; a run signed before the confirmation existed ran without one)."""
+    sig = run["signature"]
+    defaults, overrides = sig.get("defaults", {}).get("DVMPC", {}), sig.get("overrides", {})
+    pick = lambda key, old: int(overrides.get(key, defaults.get(key, old)))  # noqa: E731
+    return {"gate_every": pick("gate_every", 0), "gate_confirm_episodes": pick("gate_confirm_episodes", 0)}
+
+
 def curve_stats(run: dict[str, Any]) -> dict[str, float]:
     """A run's final success, its lowest success after ``AFTER`` steps and its worst drop below its best earlier point."""
     steps, success = [p["steps"] for p in run["curve"]], [p["success"] for p in run["curve"]]
@@ -151,6 +166,7 @@ def learning_row(runs_dir: Path, name: str) -> dict[str, Any] | None:
         **{key: [s[key] for s in stats] for key in ("final", "min_after", "worst_drop")},
         "gate_env_steps": [r["gate"]["env_steps"] for r in runs if "gate" in r],
         "gate_acceptances": [sum(d["accepted"] for d in r["gate"]["decisions"]) for r in runs if "gate" in r],
+        "gate_confirm_episodes": sorted({g["gate_confirm_episodes"] for g in map(gate_settings, runs) if g["gate_every"]}),
     }
 
 
@@ -161,8 +177,9 @@ def _learning_rows(rows: dict[str, Any]) -> list[list[str]]:
             continue
         fmt = lambda xs: " ".join(f"{x:.1f}" for x in xs)  # noqa: E731
         gate = f"{np.mean(row['gate_env_steps']):,.0f}" if row["gate_env_steps"] else "-"
+        confirm = " ".join(map(str, row.get("gate_confirm_episodes", []))) or "-"
         out.append([key, f"{row['steps']:,}", f"{row['final_pooled']:.0%}", fmt(row["final"]), fmt(row["min_after"]),
-                    fmt(row["worst_drop"]), gate])  # fmt: skip
+                    fmt(row["worst_drop"]), gate, confirm])  # fmt: skip
     return out
 
 
@@ -171,7 +188,7 @@ def markdown(result: dict[str, Any]) -> str:
     modes = ("naive", "expert", "tdmpc", "dmpc", "tdmpc_before", "dmpc_before")
     rows = [[n, *(f"{untrained[str(n)][m]['success']:.0%}" for m in modes)] for n in result["horizons"]]
     head = ["learner", "env steps", "final (pooled)", "final per seed", "lowest after 5k", "worst drop",
-            "gate env steps (mean)"]  # fmt: skip
+            "gate env steps (mean)", "confirmation starts"]  # fmt: skip
     parts = ["Untrained (10 hanging starts, success; the dense entry's value, today's prior and the five-entry value "
              "before it):", "",
              table(["N", "naive", "expert", "tdmpc (untrained)", "dmpc (untrained)", "tdmpc, five-entry value",

@@ -94,8 +94,11 @@ def test_a_stored_run_stays_valid_under_a_new_option_but_not_a_changed_default(t
     old = {"learner": "x", "defaults": {"DVMPC": {"gate_every": 4000}, "MpcPolicy": {"horizon": 5}}}
     path = tmp_path / "run.json"
     path.write_text(json.dumps({"signature": old, "curve": []}))
-    new_option = {**old, "defaults": {"DVMPC": {"gate_every": 4000, "gate_confirm_episodes": 0}, "MpcPolicy": {"horizon": 5}}}
-    assert stored(path, new_option) is not None
+    # New options: one whose default is as it was added, and one whose default changed since (the run ran with its
+    # first default, 0, not with a later one).
+    for confirm, valid in ((0, True), (10, False)):
+        gate = {"gate_every": 4000, "gate_tolerance": 0.0, "gate_confirm_episodes": confirm}
+        assert (stored(path, {**old, "defaults": {"DVMPC": gate, "MpcPolicy": {"horizon": 5}}}) is not None) is valid
     changed = {**old, "defaults": {"DVMPC": {"gate_every": 0}, "MpcPolicy": {"horizon": 5}}}
     assert stored(path, changed) is None
     assert stored(path, {**old, "learner": "y"}) is None

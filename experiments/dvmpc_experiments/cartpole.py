@@ -311,22 +311,37 @@ def yardsticks(env_kwargs: dict[str, Any], eval_seeds: tuple[int, ...], runs_dir
     return out
 
 
+FIRST_DEFAULTS: dict[str, dict[str, Any]] = {"DVMPC": {"gate_confirm_episodes": 0}}
+"""The first defaults of options whose default has changed since: a run signed before such an option existed ran with
+its first default, not with today's."""
+
+
 def stored(path: Path, sig: dict) -> dict | None:
     """A stored result with this signature, or ``None``."""
     if not path.exists():
         return None
     data = json.loads(path.read_text())
-    return data if data.get("signature") == _as_stored(json.loads(json.dumps(jsonable(sig))), data.get("signature")) else None
+    ran_with = _with_first_defaults(data.get("signature"))
+    return data if ran_with == _as_stored(json.loads(json.dumps(jsonable(sig))), ran_with) else None
 
 
 def _as_stored(sig: dict[str, Any], stored_sig: Any) -> dict[str, Any]:
     """``sig`` without the package defaults that ``stored_sig`` does not name: an option added since a run was stored
-    has, by the package's rule for new options, the default that keeps the behaviour the run was made with."""
+    has, by the package's rule for new options, the default that keeps the behaviour the run was made with (unless
+    that default has changed since, :data:`FIRST_DEFAULTS`, which :func:`stored` fills in first)."""
     if not isinstance(stored_sig, dict) or "defaults" not in sig or not isinstance(stored_sig.get("defaults"), dict):
         return sig
     known = stored_sig["defaults"]
     defaults = {cls: {k: v for k, v in values.items() if k in known.get(cls, {})} for cls, values in sig["defaults"].items()}
     return {**sig, "defaults": defaults}
+
+
+def _with_first_defaults(stored_sig: Any) -> Any:
+    """``stored_sig`` with the :data:`FIRST_DEFAULTS` it does not name: what a run signed before them ran with."""
+    if not isinstance(stored_sig, dict) or not isinstance(stored_sig.get("defaults"), dict):
+        return stored_sig
+    defaults = {cls: {**FIRST_DEFAULTS.get(cls, {}), **values} for cls, values in stored_sig["defaults"].items()}
+    return {**stored_sig, "defaults": defaults}
 
 
 # ---- summary ---------------------------------------------------------------------------------------------------------

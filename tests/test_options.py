@@ -73,15 +73,16 @@ def test_learn_runs_torch_on_its_threads_and_restores_them() -> None:
 
 @pytest.mark.parametrize("output", ["nonpositive", "linear"])
 def test_the_output_scale_multiplies_the_value(output: str) -> None:
+    th.manual_seed(0)  # a linear output can come near 0, where float32's relative error is large: fixed inputs
     one = ValueNet(ValueSpec(3, (8,), output=output))
     three = ValueNet(ValueSpec(3, (8,), output=output, output_scale=3.0))
     three.load_state_dict(one.state_dict())
     s = th.randn(6, 3)
     with th.no_grad():
-        np.testing.assert_allclose(three(s).numpy(), 3.0 * one(s).numpy(), rtol=1e-6)
+        np.testing.assert_allclose(three(s).numpy(), 3.0 * one(s).numpy(), rtol=1e-6, atol=1e-6)
     theta = one.mpc_parameters()
     expr = float(casadi_value_expr(three.spec, ca.DM(s[0].numpy().astype(float)), ca.DM(theta)))
-    assert expr == pytest.approx(3.0 * one(s[:1])[0].item(), rel=1e-5)
+    assert expr == pytest.approx(3.0 * one(s[:1])[0].item(), rel=1e-5, abs=1e-6)
 
 
 def test_the_critic_takes_the_given_optimizer(tmp_path) -> None:
@@ -91,3 +92,34 @@ def test_the_critic_takes_the_given_optimizer(tmp_path) -> None:
     assert isinstance(opt, th.optim.SGD) and opt.param_groups[0]["momentum"] == 0.5 and opt.param_groups[0]["lr"] == 0.01
     model.save(tmp_path / "m.zip")
     assert isinstance(DVMPC.load(tmp_path / "m.zip").policy.optimizer, th.optim.SGD)
+
+
+def test_importing_the_package_sets_no_environment_variable() -> None:
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    code = "import os, sb3_dvmpc, sb3_dvmpc.mpc.value, sb3_dvmpc.mpc.sqp; print(os.environ.get('OPENBLAS_NUM_THREADS'))"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "None"
+
+
+CASES = [(1, None, "1"), (2, None, "2"), (1, "3", "3"), (None, None, None)]  # (blas_threads, the user's variable, after)
+
+
+@pytest.mark.parametrize(("threads", "preset", "expected"), CASES)
+def test_the_first_solver_sets_the_blas_threads_unless_the_user_did(threads, preset, expected, monkeypatch) -> None:
+    import os
+
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    if preset is not None:
+        monkeypatch.setenv("OPENBLAS_NUM_THREADS", preset)
+    MpcSolver(CartPolePredictionModel(), MpcSettings(mode="naive", horizon=5, blas_threads=threads))
+    assert os.environ.get("OPENBLAS_NUM_THREADS") == expected
+
+
+@pytest.mark.parametrize("threads", [0, -1, 1.5, True, "1"])
+def test_blas_threads_must_be_none_or_a_positive_int(threads) -> None:
+    with pytest.raises(ValueError, match=rf"MpcSettings.blas_threads={threads!r} must be None or an int >= 1"):
+        MpcSettings(blas_threads=threads)

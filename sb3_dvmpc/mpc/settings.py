@@ -85,6 +85,12 @@ class MpcSettings:
     units: m, rad, m/s, rad/s) of the new initial state; otherwise the solver cold-starts. The default lies above
     the per-step model mismatch of the UGV's closed loops, so that they keep every warm start, and below the errors
     of an unrelated observation (tenths of metres or radians), which cold-starts."""
+    blas_threads: int | None = 1
+    """Threads of CasADi's bundled OpenBLAS, the kernel of the value network's dense products, or ``None`` to leave
+    them to the environment. OpenBLAS reads its thread count (``OPENBLAS_NUM_THREADS``) once, when CasADi first loads
+    it, so the first solver built sets it (:func:`~sb3_dvmpc.mpc.value.limit_blas_threads`) and a later one cannot
+    change it; a variable the user has set is kept. Threads do not pay on products this small (64 x 64 by 64 x a few
+    hundred), and they stall the control step whenever the other cores are busy, as they are while training."""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -112,5 +118,8 @@ class MpcSettings:
             if not ok or (name in positive and value <= 0) or (name in nonnegative and value < 0):
                 bound = "> 0" if name in positive else ">= 0"
                 raise ValueError(f"MpcSettings.{name}={value!r} must be a finite number {bound}.")
+        threads = self.blas_threads
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise ValueError(f"MpcSettings.blas_threads={threads!r} must be None or an int >= 1.")
         if not (isinstance(self.gamma, (int, float)) and 0 < self.gamma <= 1):
             raise ValueError(f"MpcSettings.gamma={self.gamma!r} must be in (0, 1].")

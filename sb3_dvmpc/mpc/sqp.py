@@ -40,7 +40,7 @@ from .costs import check_mode
 from .interface import ModelView, PredictionModel, check_prediction_model
 from .result import MpcResult
 from .settings import MpcSettings
-from .value import ValueSpec
+from .value import ValueSpec, limit_blas_threads
 
 __all__ = ["MpcResult", "MpcSolver"]
 
@@ -87,6 +87,7 @@ class MpcSolver:
         self._init_runtime()
 
     def _init_runtime(self) -> None:
+        limit_blas_threads(self._settings.blas_threads)  # before the value's first product loads CasADi's OpenBLAS
         self._steps: dict[str, StepFunction] = {}
         self._warm: dict[int, WarmStart] = {}
         self._rollout: BufferedFunction | None = None

@@ -54,12 +54,6 @@ import numpy as np
 import torch
 from torch import nn
 
-# CasADi's bundled OpenBLAS (the kernel of the oracles' dense products, see _dense_mtimes) reads its thread count when
-# it is first loaded, at the value network's first product, after numpy's own OpenBLAS is loaded (so numpy is
-# unaffected). Threads do not pay on products this small (64 x 64 by 64 x a few hundred), and they stall the control
-# step whenever the other cores are busy, as they are while training. A user's own setting is kept.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
 ARCHITECTURES: tuple[str, ...] = ("mlp", "icnn")
 """The value networks (see the module docstring)."""
 ACTIVATIONS: tuple[str, ...] = ("tanh", "softplus")
@@ -437,6 +431,16 @@ def _out_derivs(spec: ValueSpec, y: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
         return -c * _softplus(y), -c * sig, -c * sig * (1 - sig)
     k = spec.sign * c
     return k * y, k * ca.DM.ones(y.shape), ca.DM.zeros(y.shape)
+
+
+def limit_blas_threads(threads: int | None) -> None:
+    """Set ``OPENBLAS_NUM_THREADS`` to ``threads`` for CasADi's bundled OpenBLAS (:attr:`MpcSettings.blas_threads
+    <sb3_dvmpc.mpc.settings.MpcSettings.blas_threads>`), unless it is set already or ``threads`` is ``None``.
+
+    OpenBLAS reads the variable when CasADi first loads it, at the value network's first product, after numpy's own
+    OpenBLAS is loaded (so numpy is unaffected); once loaded, it keeps its count."""
+    if threads is not None:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", str(threads))
 
 
 @functools.cache

@@ -43,7 +43,8 @@ class MpcSettings:
     diagonal quadratic cost), ``tdmpc`` (reward stage cost + terminal value, paper eq. 3), ``dmpc`` (the value's gain
     over each step as stage cost + terminal value, paper eq. 5; see ``value_stage``)."""
     horizon: int = 20
-    """Number of shooting intervals N, 1 <= N <= the model's ``max_horizon``."""
+    """Number of shooting intervals N, 1 <= N <= the model's ``max_horizon``. 20 is the classical controllers' default;
+    the learned policy plans over :data:`~sb3_dvmpc.policies.DEFAULT_HORIZON` unless given one."""
     qp_solver: str = "hpipm"
     """CasADi conic plugin, one of ``QP_SOLVERS``. ``hpipm`` is the default: its Riccati recursion makes a QP's cost
     grow linearly in N; ``qpoases`` is the paper's solver."""

@@ -78,7 +78,10 @@ class ValueSpec:
     output_scale: float = 1.0
     """Fixed factor on the output (the value's typical magnitude), so that the net's raw output stays of order 1."""
     architecture: str = "mlp"
-    """One of ``ARCHITECTURES``: ``"mlp"`` (the paper's) or ``"icnn"`` (input-convex: a concave value)."""
+    """One of ``ARCHITECTURES``: ``"mlp"`` (the paper's) or ``"icnn"`` (input-convex: a concave value). The spec's
+    defaults are the paper's value, the plain network a caller of :class:`ValueNet` starts from; the policy's defaults,
+    ``"icnn"`` with envelope 0.7, are the package's design and live in :class:`~sb3_dvmpc.policies.MpcPolicy`, which
+    always passes both."""
     envelope: float = 0.0
     """Curvature ``kappa >= 0`` of the quadratic envelope ``q = kappa / 2 * |s~|^2`` in the scaled input (0: none)."""
     input_offset: tuple[float, ...] | None = None

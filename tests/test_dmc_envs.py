@@ -71,7 +71,7 @@ def test_checkers_pass_without_warnings(env_id: str) -> None:
     "kwargs, match",
     [({"task": "balance"}, "unknown task"), ({"action_repeat": 0}, "action_repeat"),
      ({"action_repeat": True}, "action_repeat"), ({"episode_steps": 999}, "multiple"),
-     ({"reward_offset": math.nan}, "reward_offset")],
+     ({"reward_offset": math.nan}, "reward_offset"), ({"value_energy": 1}, "value_energy=1 must be True or False")],
 )  # fmt: skip
 def test_invalid_arguments_are_named(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
@@ -210,6 +210,10 @@ def test_prediction_models_compare_by_their_settings() -> None:
     assert dense != sparse and dense != DMCCartPolePredictionModel(action_repeat=4)
     assert dense.dt == pytest.approx(0.05) and DMCCartPolePredictionModel(action_repeat=8).params.substeps == 8
     assert gym.make(SPARSE_ID).unwrapped.prediction_model() == sparse
+    # The env's value_energy reaches its model: the value input gains the energy error (5 entries to 6).
+    energy = gym.make(SPARSE_ID, value_energy=True).unwrapped.prediction_model()
+    assert energy == DMCCartPolePredictionModel("sparse", value_energy=True) != sparse
+    assert (sparse.n_value, energy.n_value) == (5, 6)
 
 
 # ---------------------------------------------------------------------------- rewards

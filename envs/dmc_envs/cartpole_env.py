@@ -125,6 +125,7 @@ class DMCCartPoleEnv(gym.Env):
     | `action_repeat` | `5` | int `>= 1` | DMC steps per env step |
     | `reward_offset` | `-1.0` | finite | added to DMC's reward per DMC step |
     | `episode_steps` | `1000` | a multiple of `action_repeat` | DMC steps per episode |
+    | `value_energy` | `False` | `True`, `False` | the pole's energy error in the MPC's value input (`prediction_model()`) |
 
     Invalid values raise `ValueError` naming the allowed ones. Rendering is not offered: the env sets `MUJOCO_GL`
     to `disable` unless it is set already.
@@ -144,10 +145,12 @@ class DMCCartPoleEnv(gym.Env):
     metadata = {"render_modes": [], "render_fps": 20}
 
     def __init__(self, task: str = "swingup", action_repeat: int = 5, reward_offset: float = -1.0,
-                 episode_steps: int = EPISODE_STEPS) -> None:  # fmt: skip
+                 episode_steps: int = EPISODE_STEPS, value_energy: bool = False) -> None:  # fmt: skip
         self.action_repeat, self.reward_offset, self.episode_steps = _check_args(task, action_repeat, reward_offset,
                                                                                  episode_steps)  # fmt: skip
-        self.task = task
+        if not isinstance(value_energy, bool):
+            raise ValueError(f"value_energy={value_energy!r} must be True or False")
+        self.task, self.value_energy = task, value_energy
         self.reward_type = TASKS[task]
         self.params = dmc_cartpole_params(self.action_repeat)
         self.n_steps = self.episode_steps // self.action_repeat
@@ -195,10 +198,11 @@ class DMCCartPoleEnv(gym.Env):
 
     # ------------------------------------------------------------------ project API
     def prediction_model(self) -> Any:
-        """The MPC's view of this robot: ``DMCCartPolePredictionModel(reward, action_repeat, reward_offset)``."""
+        """The MPC's view of this robot: ``DMCCartPolePredictionModel(reward, action_repeat, reward_offset,
+        value_energy)``."""
         from dmc_envs.prediction import DMCCartPolePredictionModel
 
-        return DMCCartPolePredictionModel(self.reward_type, self.action_repeat, self.reward_offset)
+        return DMCCartPolePredictionModel(self.reward_type, self.action_repeat, self.reward_offset, self.value_energy)
 
     @property
     def dmc(self) -> Any:

@@ -307,8 +307,10 @@ def test_no_rendering_backend_is_needed() -> None:
 def test_zoo_entries_build_their_modes(tmp_path: Path) -> None:
     from sb3_dvmpc.zoo import build_model
 
-    for env_id, mode in ((DENSE_ID, "tdmpc"), (SPARSE_ID, "dmpc")):
-        model = build_model("dvmpc", env_id, tmp_path / mode, seed=0)
+    # Both plan with the value alone; the dense entry's value input has the pole's energy (its env_kwargs).
+    for env_id, energy in ((DENSE_ID, True), (SPARSE_ID, False)):
+        model = build_model("dvmpc", env_id, tmp_path / env_id.split("/")[-1], seed=0)
         kwargs = model.policy._get_constructor_parameters()
-        assert (kwargs["mode"], kwargs["horizon"], model.n_steps, model.gamma) == (mode, 20, 20, 0.99)
-        assert model.policy.prediction_model == gym.make(env_id).unwrapped.prediction_model()
+        assert (kwargs["mode"], kwargs["horizon"], model.n_steps, model.gamma) == ("dmpc", 20, 20, 0.99)
+        assert model.policy.prediction_model == gym.make(env_id, value_energy=energy).unwrapped.prediction_model()
+        assert model.policy.prediction_model.value_energy is energy

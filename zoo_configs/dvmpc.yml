@@ -159,9 +159,13 @@ CartPole/SwingUpSparse-v0:
 # 200-step episodes of 1000 DMC steps, DMC's reward summed over the repeat and shifted by -1 per DMC step (so <= 0, as
 # the value's non-positive output assumes; evaluation reports DMC's own return). The cart-pole entries' settings, with
 # a 1 s horizon (N = 20): the untrained DMPC swings up at N = 20 and not at N = 10 (benchmarks/dmc_cartpole.py). The
-# budget is TD-MPC's 100k DMC steps (Hansen, Wang, Su, ICML 2022), 20k env steps.
+# budget is TD-MPC's 100k DMC steps (Hansen, Wang, Su, ICML 2022), 20k env steps. The dense entry plans with the value
+# alone (DMPC) and the pole's energy error in the value input: untrained it swings up from every start, as the sparse
+# entry's DMPC does, and the energy lets the concave value rank a swing that reaches the top above hanging still.
 DMC/CartPoleSwingUp-v0:
   n_timesteps: 20000           # env steps: 100k DMC steps, 100 episodes
+  env_kwargs:
+    value_energy: true         # the prediction model's value input gains the pole's energy error (6 entries)
   policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target
   gamma: 0.99                  # discount of the n-step targets and of the MPC's stages (per 0.05 s)
   n_steps: 20                  # n of the n-step target R^(n): 1 s
@@ -176,7 +180,7 @@ DMC/CartPoleSwingUp-v0:
   buffer_size: 20000           # replay capacity in transitions: the whole run fits
   policy_kwargs: |
     dict(
-        mode="tdmpc",          # actor: DMC's dense reward (CasADi, dmc_envs.rewards) as stage cost + value as terminal cost
+        mode="dmpc",           # actor: the value as stage (exact value gain) and terminal cost (DMPC); the reward trains it
         horizon=20,            # MPC horizon N in steps of 0.05 s (1 s)
         qp_solver="hpipm",     # CasADi conic plugin for the SQP's QPs
         sqp_iterations=1,      # SQP iterations per control step (the real-time iteration)
@@ -186,15 +190,15 @@ DMC/CartPoleSwingUp-v0:
         value_architecture="icnn",  # input-convex: V concave in its input, its maximum at the upright rest
         value_envelope=1.0,    # fixed quadratic envelope: V falls off the data
         value_curvature="auto",     # the value's exact (concave) Hessian in the QP
-        value_stage="difference",   # DMPC's stage term (unused in tdmpc)
+        value_stage="difference",   # DMPC's stage term: the exact value gain of a step
     )
   replay_buffer_kwargs:        # symmetry augmentation about the rail's centre (MuJoCo's cart-pole is mirror-symmetric)
     mirror_obs: "cartpole_envs.symmetry:mirror_obs"        # x, sin theta, the speeds and the forces negated
     mirror_action: "cartpole_envs.symmetry:mirror_action"  # the force command negated
 
 # Sparse DMC reward (1 while cos theta >= 0.995 and |x| <= 0.25 m, else 0; shifted to 0 / -1 per DMC step), DMPC
-# roll-outs (the value alone plans; the sparse reward is not differentiable): the dense entry with the actor mode
-# changed.
+# roll-outs (the value alone plans; the sparse reward is not differentiable): the dense entry's settings, with the
+# five-entry value (its stored runs were made with it).
 DMC/CartPoleSwingUpSparse-v0:
   n_timesteps: 20000           # env steps: 100k DMC steps, 100 episodes
   policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target

@@ -122,15 +122,15 @@ def hyperparams(task: str, variant: dict[str, Any], algo: str = "dvmpc") -> dict
 
 
 def signature(task: str, steps: int, every: int, variant: dict[str, Any] | None = None, algo: str = "dvmpc") -> dict:
-    """What a stored run must match to be reused (the zoo entry, any variant and the package's defaults included, so
-    that a changed entry or default reruns it; for SAC its zoo entry and the variant)."""
+    """What a stored run must match to be reused: the zoo entry, the variant's changes to it and the package's defaults,
+    so that a changed entry or default reruns it (for SAC, its zoo entry and the variant)."""
     if algo != "dvmpc":
         sig = {"algo": algo, "task": task, "dmc_steps": steps, "every": every, "eval_seeds": list(EVAL_SEEDS),
                "config_entry": config_entry(algo, ENV_IDS[task])}  # fmt: skip
         return {**sig, "variant": variant} if variant else sig
     entry = hyperparams(task, variant or {})
     sig = {"task": task, "dmc_steps": steps, "every": every, "eval_seeds": list(EVAL_SEEDS), "policy_kwargs": repr(entry),
-           "defaults": jsonable(package_defaults())}  # fmt: skip
+           "config_entry": config_entry(algo, ENV_IDS[task]), "defaults": jsonable(package_defaults())}  # fmt: skip
     return {**sig, "variant": variant} if variant else sig
 
 

@@ -649,7 +649,7 @@ class DVMPC(OffPolicyAlgorithm):
         return min(self.gate_every, max(self.gate_first, last))
 
     def _maybe_gate(self) -> None:
-        """Run the gate when ``gate_every`` env steps have passed since the last one (see :mod:`sb3_dvmpc.gate`)."""
+        """Run the gate when :meth:`gate_interval` env steps have passed since the last one (see :mod:`sb3_dvmpc.gate`)."""
         if self.gate is None:
             # Starts the training never draws from the same generator: the seed's own block, far from evaluation seeds.
             seed = 1_000_003 * (1 + (self.seed or 0)) % 2**31

@@ -102,8 +102,10 @@ DVMPC_POLICY_KNOBS: tuple[str, ...] = ("horizon", "sqp_iterations")
 def sample_dvmpc_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
     """Optuna search space for DVMPC over the paper's knobs (RL Zoo's sampler signature).
 
-    The ranges bracket the packaged defaults (see ``zoo_configs/dvmpc.yml``): ``gamma`` from a 2 s to a 10 s horizon,
-    one (the real-time iteration) to five SQP iterations per step. The MPC mode, QP solver and the symmetry
+    The ranges bracket the packaged entries' values (see ``zoo_configs/dvmpc.yml``): ``gamma`` from 0.95 to 0.99 (a
+    discount horizon of 20 to 100 steps), the Jacobian penalty ``beta`` a decade either side of 0.1, the horizons the
+    entries use (5, 10, 20; the UGV's preview allows 20 at most), one (the real-time iteration) to five SQP iterations
+    per step. The MPC mode, QP solver and the symmetry
     augmentation are the config entry's choices and are not tuned.
 
     :param trial: the Optuna trial
@@ -122,9 +124,9 @@ def sample_dvmpc_params(trial: Any, n_actions: int, n_envs: int, additional_args
         "train_freq": trial.suggest_categorical("train_freq", [1, 2, 4, 8]),
         "gradient_steps": trial.suggest_categorical("gradient_steps", [1, 2, 4, 8]),
         "tau": trial.suggest_float("tau", 1e-3, 5e-2, log=True),
-        "beta": trial.suggest_float("beta", 1e-5, 1e-2, log=True),
+        "beta": trial.suggest_float("beta", 1e-3, 1.0, log=True),
         "weight_decay": trial.suggest_float("weight_decay", 1e-7, 1e-3, log=True),
-        "horizon": trial.suggest_categorical("horizon", [10, 15, 20]),
+        "horizon": trial.suggest_categorical("horizon", [5, 10, 20]),
         "sqp_iterations": trial.suggest_categorical("sqp_iterations", [1, 2, 5]),
     }
     trial.set_user_attr("gamma", 1.0 - params["one_minus_gamma"])

@@ -11,7 +11,9 @@ This is the single source of truth for the robot model, shared by the env and it
   ``dF/dt = (F_cmd - F) / tau`` (the model mismatch, ``tau = force_time_constant``), solved exactly; the
   cart-pole is integrated with that force by RK4 on finer sub-steps. With ``tau = 0`` it *is* :func:`nominal_step`.
 
-Every dynamics function takes numpy arrays or CasADi symbols (``SX``/``MX``/``DM``) and returns the same kind.
+The model's maps (:func:`cartpole_ode`, :func:`energy`, :func:`nominal_step`) take numpy arrays or CasADi symbols
+(``SX``/``MX``/``DM``) and return the same kind; the plant (:func:`plant_step`, :func:`lagged_force`) runs on numpy
+arrays and floats.
 
 Angles: ``theta = 0`` is the pole upright, positive ``theta`` leans the pole's top toward ``+x``, and ``theta = pi``
 hangs it down. The state is gymnasium's order.

@@ -41,8 +41,9 @@ class DMCCartPolePredictionModel(CartPolePredictionModel):
     :param action_repeat: DMC steps of 0.01 s per control period
     :param reward_offset: added to DMC's reward of every DMC step (the env's ``reward_offset``)
     :param value_energy: the pole's energy error in the value input (``CartPolePredictionModel``'s option). Off by
-        default here, so that the DMC zoo entries plan with the five-entry value their stored benchmark runs used
-        (the README compares both).
+        default here, so that an env that does not ask for it plans with the five-entry value (the sparse DMC zoo
+        entry, whose stored runs used it); the dense entry asks for it through ``env_kwargs`` (the README compares
+        both).
     """
 
     def __init__(self, reward: str = "dense", action_repeat: int = 5, reward_offset: float = -1.0,

@@ -7,7 +7,8 @@ This is the single source of truth for the robot model (as gymnasium's ``phys2d`
   first-order lag ``d omega/dt = (omega_cmd - omega) / tau`` (the paper's model mismatch, Appendix "Model mismatch
   experiment"). With ``tau = 0`` the plant and the nominal model agree exactly.
 
-Every function takes numpy arrays or CasADi symbols (``SX``/``MX``/``DM``) and returns the same kind.
+Every function but the plant's step of one control period (:func:`command_rates`, :func:`plant_step`: numpy only)
+takes numpy arrays or CasADi symbols (``SX``/``MX``/``DM``) and returns the same kind.
 
 Nominal model
 

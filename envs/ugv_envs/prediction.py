@@ -12,7 +12,7 @@ The MPC plans in the **current reference frame**: origin at the reference pose a
 velocity command** ``obs[5:7]`` (the robot's input, which the MPC's accelerations integrate), not the lagged
 measurement: the nominal model has no lag, so in it the velocity is the command, and the next command
 ``v + a dt`` must continue the last one rather than the lagging measurement. The input is ``u = [a, alpha]``. The
-stage reference ``ref[k] = (x_r, y_r, psi_r)`` is the preview pose k (``ref[0] = 0``).
+pose part ``(x_r, y_r, psi_r)`` of the stage reference ``ref[k]`` is the preview pose k (``ref[0]``'s is 0).
 
 Stage reference
 ---------------

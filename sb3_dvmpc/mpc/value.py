@@ -369,7 +369,9 @@ def _goal_peak(spec: ValueSpec, layers: list, z: ca.MX, grad: ca.MX | None, x: c
 def casadi_value_expr(spec: ValueSpec, s: ca.SX | ca.MX, theta: ca.SX | ca.MX) -> ca.SX | ca.MX:
     """The value of input columns ``s (n_in, M)`` as a row ``(1, M)``, with weights ``theta (n_params,)``.
 
-    Several columns are evaluated as one matrix product per layer, which is how the DMPC stage terms stay fast.
+    One symbolic expression, differentiable by CasADi's AD: the NLP objective of the ipopt reference, tests and plots
+    use it. The SQP's QPs use :func:`casadi_value_oracle` instead, whose value, gradient and Hessian-vector products
+    are written out as matrix products over all columns at once.
     """
     m = s.shape[1]
     x = (s - ca.repmat(ca.DM(spec.offset), 1, m)) / ca.repmat(ca.DM(spec.scale), 1, m)

@@ -12,6 +12,7 @@ gym_packages: [my_robot]
 
 MyRobot/Task-v0:
   n_timesteps: 10000           # env steps of the run
+  env_kwargs: {}               # arguments of your env (its prediction_model() may read them, e.g. a value input option)
   policy: MpcPolicy            # the MPC actor with the value critic V(s) and its Polyak target
   gamma: 0.98                  # discount of the n-step targets and of the MPC's stages; about 2-10 s of your dt
   n_steps: 10                  # n of the n-step target R^(n): about 1 s of your dt

@@ -12,6 +12,7 @@ from sb3_dvmpc.mpc.value import casadi_value_expr, casadi_value_oracle
 from ugv_envs.prediction import UGVPredictionModel
 
 MODEL = UGVPredictionModel()
+NO_PARAMS = np.zeros(0)  # the model parameters input of a model that declares none
 SPEC = ValueSpec(5, (32, 32), input_scale=MODEL.value_input_scale, output_scale=2.0)
 CONCAVE = ValueSpec(5, (16, 16), "softplus", "nonpositive", MODEL.value_input_scale, 2.0, "icnn", envelope=1.0)
 
@@ -189,7 +190,7 @@ def test_qp_gradient_and_cost_are_those_of_the_exact_objective(mode: str, extra:
         w0 = rng.normal(0, 0.3, n * nz + model.nx)
         poses = np.cumsum(np.tile([[0.05], [0.0], [0.02]], (1, n + 1)), axis=1) + rng.normal(0, 0.02, (3, n + 1))
         refs = np.vstack([poses, 0.5 + rng.normal(0, 0.02, (1, n + 1)), 0.2 + rng.normal(0, 0.02, (1, n + 1))])
-        out = data(w0, w0[:5], refs, th)
+        out = data(w0, w0[:5], refs, th, NO_PARAMS)
         cost, grad = exact(w0, refs, th)
         assert float(out[6]) == pytest.approx(float(cost), rel=1e-9, abs=1e-12)
         np.testing.assert_allclose(np.array(out[1]).ravel(), np.array(grad).ravel(), rtol=1e-7, atol=1e-10)
@@ -219,8 +220,8 @@ def test_hessian_curvature_is_the_generalised_gauss_newton_of_the_value() -> Non
     rng = np.random.default_rng(2)
     w = rng.normal(0, 0.3, n * 7 + 5)
     ref = _ugv_refs(n)
-    block = (np.array(with_value.build_qp_data_function()(w, w[:5], ref, theta)[0]) -
-             np.array(without.build_qp_data_function()(w, w[:5], ref, theta)[0]))[n * 7 :, n * 7 :]  # fmt: skip
+    block = (np.array(with_value.build_qp_data_function()(w, w[:5], ref, theta, NO_PARAMS)[0]) -
+             np.array(without.build_qp_data_function()(w, w[:5], ref, theta, NO_PARAMS)[0]))[n * 7 :, n * 7 :]  # fmt: skip
     x, s = ca.SX.sym("x", 5), ca.SX.sym("s", 5)
     jac = ca.Function("J", [x], [ca.jacobian(model.value_input(x, ca.DM(ref[:, n])), x)])
     hess = ca.Function("H", [s], [ca.hessian(casadi_value_expr(CONCAVE, s, ca.DM(theta)), s)[0]])
@@ -246,7 +247,7 @@ def test_difference_stages_reuse_the_last_nodes_hessian_through_each_nodes_input
     rng = np.random.default_rng(5)
     w = rng.normal(0, 0.3, n * 7 + 5)
     ref = _ugv_refs(n)
-    hess = np.array(solver.build_qp_data_function()(w, w[:5], ref, theta)[0])
+    hess = np.array(solver.build_qp_data_function()(w, w[:5], ref, theta, NO_PARAMS)[0])
     x, s = ca.SX.sym("x", 5), ca.SX.sym("s", 5)
     hess_v = ca.Function("H", [s], [ca.hessian(casadi_value_expr(CONCAVE, s, ca.DM(theta)), s)[0]])
     x_n = w[n * 7 :]

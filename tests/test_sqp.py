@@ -18,6 +18,7 @@ from ugv_envs.prediction import UGVPredictionModel
 
 SPEC = ValueSpec(5, (64, 64), input_scale=UGVPredictionModel.value_input_scale, output_scale=2.0)
 TOL = 1e-6
+NO_PARAMS = np.zeros(0)  # the model parameters input of a model that declares none
 
 
 def _theta(seed: int = 0) -> np.ndarray:
@@ -402,7 +403,7 @@ def test_input_damping_adds_to_the_input_diagonal_only(mode: str) -> None:
 
     def qp(damping: float) -> list[np.ndarray]:
         solver = MpcSolver(model, MpcSettings(mode=mode, horizon=n, input_damping=damping), SPEC)
-        return [np.array(out) for out in solver.build_qp_data_function()(*point, _theta())]
+        return [np.array(out) for out in solver.build_qp_data_function()(*point, _theta(), NO_PARAMS)]
 
     plain, damped = qp(0.0), qp(0.25)
     expected = np.zeros(n * (nx + nu) + nx)

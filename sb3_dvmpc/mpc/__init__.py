@@ -1,7 +1,7 @@
 """Model-predictive control for any robot that offers the prediction-model interface (:mod:`.interface`)."""
 
 from .costs import CostBuilder
-from .interface import PredictionModel, check_prediction_model
+from .interface import ModelParameter, PredictionModel, check_prediction_model
 from .result import MpcResult
 from .settings import MODES, QP_SOLVERS, VALUE_CURVATURES, MpcSettings
 from .sqp import MpcSolver
@@ -12,6 +12,7 @@ __all__ = [
     "QP_SOLVERS",
     "VALUE_CURVATURES",
     "CostBuilder",
+    "ModelParameter",
     "MpcResult",
     "MpcSettings",
     "MpcSolver",

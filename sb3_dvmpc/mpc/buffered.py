@@ -74,17 +74,19 @@ class StepFunction:
         self.xs = self.z[:, :nx]  # (N+1, nx) view
         self.us = self.z[:n, nx:]  # (N, nu) view
         self.x0, self.ref, self.theta = (np.zeros(fn.nnz_in(i)) for i in range(1, 4))
+        self.params = np.zeros(fn.nnz_in(4))  # the model's parameters, read by the step and the prepare functions
         self.outs = {name: np.zeros(fn.nnz_out(name)) for name in fn.name_out()}
-        self._buf, self._eval = bind(fn, (self.w, self.x0, self.ref, self.theta), list(self.outs.values()))
+        self._buf, self._eval = bind(fn, (self.w, self.x0, self.ref, self.theta, self.params), list(self.outs.values()))
         self._called = False
         self.w_next, self.cost, self.violation = self.outs["w_next"], self.outs["cost"], self.outs["violation"]
         self.x_tail, self.finite = self.outs["x_tail"], self.outs["finite"]
         self.action = self.outs["action"]
         self.prepare_fn = prepare
-        # Inputs: the observation, then the warm start (previous observation, plan, appended state, a 0/1 flag).
+        # Inputs: the observation, the warm start (previous observation, plan, appended state, a 0/1 flag), and the
+        # model's parameters (the step's own array).
         self.p_obs, self.p_obs_prev, self.p_z, self.p_tail, self.p_has = (np.zeros(prepare.nnz_in(i)) for i in range(5))
         self.p_warm = np.zeros(1)
-        p_args = (self.p_obs, self.p_obs_prev, self.p_z, self.p_tail, self.p_has)
+        p_args = (self.p_obs, self.p_obs_prev, self.p_z, self.p_tail, self.p_has, self.params)
         self._pbuf, self._peval = bind(prepare, p_args, (self.z.reshape(-1), self.x0, self.ref, self.p_warm))
 
     def prepare(self, obs: np.ndarray, warm: WarmStart | None) -> bool:

@@ -25,10 +25,53 @@ Conventions
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
+
+
+@dataclass(frozen=True)
+class ModelParameter:
+    """A physical parameter of a prediction model that DVMPC identifies from its replay (:mod:`sb3_dvmpc.identification`),
+    such as an actuator's time constant.
+
+    The model plans with ``prior`` until data move it, and never outside ``[lower, upper]``. ``scale`` is its typical
+    magnitude: the prior's pull and the cap on each update are measured in it.
+
+    :param name: an identifier, logged as ``model/<name>``
+    :param prior: the value the model plans with before any identification, inside the bounds
+    :param lower: the smallest value the fit may give
+    :param upper: the largest value the fit may give, > ``lower``
+    :param scale: the typical magnitude, > 0 (``None``: ``upper - lower``)
+    """
+
+    name: str
+    prior: float
+    lower: float
+    upper: float
+    scale: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.name, str) and self.name.isidentifier()):
+            raise ValueError(f"ModelParameter.name={self.name!r} must be an identifier (it is logged as model/<name>).")
+        values = (self.prior, self.lower, self.upper)
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values) or not (
+            self.lower <= self.prior <= self.upper and self.lower < self.upper
+        ):
+            raise ValueError(
+                f"ModelParameter {self.name!r}: prior={self.prior!r}, lower={self.lower!r}, upper={self.upper!r} must be "
+                "finite numbers with lower <= prior <= upper and lower < upper."
+            )
+        if self.scale is not None and not (math.isfinite(self.scale) and self.scale > 0):
+            raise ValueError(f"ModelParameter {self.name!r}: scale={self.scale!r} must be a finite number > 0 (or None).")
+
+    @property
+    def typical(self) -> float:
+        """``scale``, or ``upper - lower`` when it is not given."""
+        return float(self.scale) if self.scale is not None else float(self.upper - self.lower)
 
 
 @runtime_checkable
@@ -93,6 +136,25 @@ class OptionalMembers(Protocol):
     centred there, and the untrained input-convex value peaks there); a fixed point of ``mirror_obs`` when the model
     has one. Absent: derived from a differentiable reward as its best steady state (:mod:`sb3_dvmpc.mpc.goal`), with a
     warning; write ``value_input`` in error coordinates (the goal of a reference at rest is the goal of any)."""
+
+    model_parameters: tuple[Any, ...]
+    """Default none. Parameters of the model that DVMPC identifies online from its replay (:mod:`sb3_dvmpc.identification`)
+    and passes to the MPC as numbers, nothing rebuilt: :class:`ModelParameter` entries, or mappings with its fields (so
+    that a robot package need not import ``sb3_dvmpc``). A model that declares them gives ``parametric_dynamics`` and
+    ``identification_residual`` too, and its ``discrete_dynamics`` is ``parametric_dynamics`` at the priors."""
+
+    def parametric_dynamics(self) -> ca.Function:
+        """The shooting map with the declared parameters as an input, ``Function([x (nx), u (nu), p (n_p)], [x_next
+        (nx)])``; required with ``model_parameters``, and equal to ``discrete_dynamics`` at the priors."""
+        ...
+
+    def identification_residual(self) -> ca.Function:
+        """What identifies the parameters: ``Function([obs (obs_dim), action (n_act), next_obs (obs_dim), p (n_p)], [r
+        (n_r)])``, the error of the model's prediction of a measured quantity over one env step, zero on every transition
+        at the plant's true parameters. It is written in the observation's terms, so that it reads the replay as it is;
+        a transition it cannot predict (an actuator limit hit, say) should give a large residual, which the fit's robust
+        loss discounts. Required with ``model_parameters``."""
+        ...
 
     def dynamics(self) -> ca.Function:
         """The continuous dynamics ``Function([x (nx), u (nu)], [x_dot (nx)])``; needed by DMPC's Lie stage only."""
@@ -185,6 +247,7 @@ def check_prediction_model(model: Any) -> None:
     _check_expressions(model)
     _check_bounds(model)
     _check_maps(model)
+    _check_parameters(model)
 
 
 def _is_int(value: Any, low: int) -> bool:
@@ -314,10 +377,47 @@ def _check_maps(model: Any) -> None:
         _check_function(model, "shift_function", (3,), [(nx, 3), (n_obs, 1), (n_obs, 1)], [(nx, 3)])
 
 
+def _check_parameters(model: Any) -> None:
+    """Declared parameters are :class:`ModelParameter` with distinct names; ``parametric_dynamics`` has the sizes
+    ``(nx, nu, n_p) -> nx`` and equals ``discrete_dynamics`` at the priors, and ``identification_residual`` reads one
+    transition and the parameters."""
+    params = ModelView(model).model_parameters  # each entry validated as a ModelParameter
+    if not params:
+        return
+    name, nx, nu = type(model).__name__, model.nx, model.nu
+    if len({p.name for p in params}) != len(params):
+        raise ValueError(f"{name}.model_parameters names {[p.name for p in params]}: the names must be distinct.")
+    n_p = len(params)
+    for member in ("parametric_dynamics", "identification_residual"):
+        if getattr(model, member, None) is None:
+            raise TypeError(f"{name} declares model_parameters but lacks {member}, which identifying them needs.")
+    f = _check_function(model, "parametric_dynamics", (), [(nx, 1), (nu, 1), (n_p, 1)], [(nx, 1)])
+    rng = np.random.default_rng(0)
+    x_lb, x_ub, u_lb, u_ub = (np.clip(np.asarray(b, dtype=float).reshape(-1), -1.0, 1.0) for b in model.bounds())
+    x, u = rng.uniform(x_lb, x_ub), rng.uniform(u_lb, u_ub)
+    priors = np.array([p.prior for p in params])
+    gap = float(np.max(np.abs(np.asarray(f(x, u, priors)) - np.asarray(model.discrete_dynamics()(x, u)))))
+    if not gap <= 1e-9:
+        raise ValueError(f"{name}.parametric_dynamics() at the priors differs from discrete_dynamics() by {gap:.3g} at a "
+                         "random state: with its parameters at their priors the model must plan as without them.")  # fmt: skip
+    n_obs, n_act = model.observation_function(1).nnz_in(0), model.action_function().nnz_out(0)
+    _check_function(model, "identification_residual", (), [(n_obs, 1), (n_act, 1), (n_obs, 1), (n_p, 1)], [None])
+
+
 REQUIRED_MEMBERS: tuple[str, ...] = (
     *PredictionModel.__annotations__, *(m for m in vars(PredictionModel) if not m.startswith("_"))
 )
 """The names every prediction model gives (:class:`PredictionModel`)."""
+
+
+def _as_parameter(owner: str, entry: Any) -> ModelParameter:
+    if isinstance(entry, ModelParameter):
+        return entry
+    try:
+        return ModelParameter(**dict(entry))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{owner}.model_parameters has the entry {entry!r}: {e} (give ModelParameter entries or "
+                         "mappings of its fields name, prior, lower, upper and optionally scale).") from e
 
 
 def model_name(model: Any) -> str:
@@ -414,7 +514,33 @@ class ModelView:
         """Entries of an observation, as ``observation_function`` reads it."""
         return int(self._function(("obs", 1), lambda: self.model.observation_function(1)).nnz_in(0))
 
+    @property
+    def model_parameters(self) -> tuple[ModelParameter, ...]:
+        """The model's identifiable parameters as :class:`ModelParameter` (none by default).
+
+        :raises ValueError: naming an entry that is neither a ``ModelParameter`` nor a mapping of its fields
+        """
+        return tuple(_as_parameter(type(self.model).__name__, p) for p in self._own("model_parameters") or ())
+
+    @property
+    def parameter_priors(self) -> np.ndarray:
+        """The parameters' priors ``(n_p,)``, the values the MPC plans with before identification."""
+        return np.array([p.prior for p in self.model_parameters], dtype=float)
+
     # ---- optional maps ----------------------------------------------------------------------------------------------
+
+    def parametric_dynamics(self) -> ca.Function:
+        """``Function([x, u, p], [x_next])``, the shooting map the MPC is built on: the model's own if it declares
+        parameters, else ``discrete_dynamics`` with an empty ``p (0,)``, so that one transcription serves both."""
+        if self.model_parameters:
+            return self._function("parametric", self.model.parametric_dynamics)
+        return self._function("parametric", self._unparametric_dynamics)
+
+    def _unparametric_dynamics(self) -> ca.Function:
+        f = self.model.discrete_dynamics()
+        x, u, p = ca.SX.sym("x", self.model.nx), ca.SX.sym("u", self.model.nu), ca.SX.sym("p", 0)
+        return ca.Function("F", [x, u, p], [f(x, u)], ["x", "u", "p"], ["x_next"])
+
 
     def reward_residuals(self, x: ca.SX, u: ca.SX, ref: ca.SX) -> ca.SX | None:
         own = self._own("reward_residuals")

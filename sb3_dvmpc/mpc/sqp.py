@@ -60,7 +60,8 @@ class MpcSolver:
         :meth:`set_value_parameters` is called the weights are zero (a constant value).
 
     The CasADi functions are built lazily, once per mode, and never pickled: pickling keeps ``(model, settings,
-    value_spec, value_parameters)`` and the unpickled solver rebuilds what it needs (warm starts are not kept).
+    value_spec, value_parameters, model_parameters)`` and the unpickled solver rebuilds what it needs (warm starts are
+    not kept).
     """
 
     def __init__(
@@ -82,6 +83,7 @@ class MpcSolver:
         self._settings = settings
         self._value_spec = value_spec
         self._theta = np.zeros(value_spec.n_params if value_spec is not None else 0)
+        self._params = model.parameter_priors
         self.n_failures = 0
         """Total failed control steps (each one gave a safe action)."""
         self._init_runtime()
@@ -100,6 +102,7 @@ class MpcSolver:
             "settings": self._settings,
             "value_spec": self._value_spec,
             "theta": self._theta.copy(),
+            "params": self._params.copy(),
             "n_failures": self.n_failures,
         }
 
@@ -108,6 +111,8 @@ class MpcSolver:
         self._settings = state["settings"]
         self._value_spec = state["value_spec"]
         self._theta = np.asarray(state["theta"], dtype=float).copy()
+        # Solvers pickled before model parameters existed plan at the priors.
+        self._params = np.asarray(state.get("params", self._model.parameter_priors), dtype=float).copy()
         self.n_failures = state["n_failures"]
         self._init_runtime()
 
@@ -166,6 +171,28 @@ class MpcSolver:
         for fn in self._steps.values():
             np.copyto(fn.theta, theta)
 
+    @property
+    def model_parameters(self) -> np.ndarray:
+        """The model parameters the MPC plans with ``(n_p,)``, in the order of ``model.model_parameters`` (a copy)."""
+        return self._params.copy()
+
+    def set_model_parameters(self, params: np.ndarray) -> None:
+        """Plan with new model parameters (e.g. identified ones); nothing is rebuilt, as for the value's weights.
+
+        :raises ValueError: if ``params`` is not finite, has the wrong length, or lies outside the declared bounds
+        """
+        params = np.asarray(params, dtype=np.float64).reshape(-1)
+        declared = self._model.model_parameters
+        if params.shape != self._params.shape:
+            raise ValueError(f"params has shape {params.shape}; the model declares {len(declared)} parameters.")
+        for value, spec in zip(params, declared, strict=True):
+            if not (np.isfinite(value) and spec.lower <= value <= spec.upper):
+                raise ValueError(f"model parameter {spec.name}={value!r} is outside [{spec.lower}, {spec.upper}] or not "
+                                 "finite; refusing to plan with it.")  # fmt: skip
+        np.copyto(self._params, params)
+        for fn in self._steps.values():
+            np.copyto(fn.params, params)
+
     def reset(self, env_index: int | None = None) -> None:
         """Drop the warm start of one env (or of all envs if ``env_index`` is None)."""
         if env_index is None:
@@ -210,6 +237,7 @@ class MpcSolver:
             prepare = self.build_prepare_function()
             fn = StepFunction(self.build_step_function(mode), self.horizon, self._model.nx, self._model.nu, prepare)
             np.copyto(fn.theta, self._theta)
+            np.copyto(fn.params, self._params)
             self._steps[mode] = fn
         return fn
 
@@ -217,7 +245,8 @@ class MpcSolver:
 
     def cold_plan(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The guess a step starts from without a warm start: the states ``(N+1, nx)`` of ``x0 (nx,)`` rolled out
-        with zero input through ``model.discrete_dynamics()``, and those zero inputs ``(N, nu)`` (new arrays)."""
+        with zero input through the model's dynamics at its current parameters, and those zero inputs ``(N, nu)`` (new
+        arrays)."""
         m, n = self._model, self.horizon
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (m.nx,):
@@ -227,6 +256,7 @@ class MpcSolver:
         roll = self._rollout
         roll.args[0][:] = x0
         roll.args[1][:] = 0.0
+        roll.args[2][:] = self._params
         roll()
         return roll.outs[0].reshape(n + 1, m.nx).copy(), np.zeros((n, m.nu))
 

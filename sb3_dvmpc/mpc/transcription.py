@@ -1,7 +1,8 @@
 """The transcription of the MPC's optimal control problem into the CasADi functions that the RTI-SQP calls.
 
-The OCP is multiple shooting on the model's own discretisation ``F = model.discrete_dynamics()`` (the MPC has no
-integrator: the model shares its integrator with its simulator), over the interleaved primal
+The OCP is multiple shooting on the model's own discretisation ``F(x, u, p) = model.parametric_dynamics()`` (the MPC
+has no integrator: the model shares its integrator with its simulator; ``p`` holds the model's identified parameters,
+empty when it declares none, so that new values are numbers passed in, never a rebuild), over the interleaved primal
 ``w = [x0 u0 x1 u1 ... xN]`` (``nw = N (nx + nu) + nx``), the stage-wise order that HPIPM's Riccati recursion reads,
 with the box bounds of ``model.bounds()`` on every stage.
 
@@ -28,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from .costs import CostBuilder
-from .interface import PredictionModel
+from .interface import ModelView, PredictionModel
 from .settings import MpcSettings
 from .value import ValueSpec
 
@@ -91,6 +92,7 @@ class _Point:
     w: ca.SX  # (nw,)
     x0: ca.SX  # (nx,)
     ref: ca.SX  # (nr, N+1)
+    p: ca.SX  # (n_p,) the model's parameters
     xs: list[ca.SX]  # N+1 states (nx,) of the point
     us: list[ca.SX]  # N inputs (nu,)
     refs: list[ca.SX]  # N+1 references (nr,)
@@ -99,11 +101,12 @@ class _Point:
 def _point(model: PredictionModel, n: int, eliminate_x0: bool) -> _Point:
     nx, nz = model.nx, model.nx + model.nu
     w, x0, ref = ca.SX.sym("w", n * nz + nx), ca.SX.sym("x0", nx), ca.SX.sym("ref", model.nr, n + 1)
+    params = ca.SX.sym("p", len(ModelView(model).model_parameters))
     # With dx0 eliminated the point's first state is x0 itself: the QP then starts from the measured state.
     w_lin = ca.vertcat(x0, w[nx:]) if eliminate_x0 else w
     xs = [w_lin[k * nz : k * nz + nx] for k in range(n)] + [w_lin[n * nz :]]
     us = [w_lin[k * nz + nx : (k + 1) * nz] for k in range(n)]
-    return _Point(w, x0, ref, xs, us, [ref[:, k] for k in range(n + 1)])
+    return _Point(w, x0, ref, params, xs, us, [ref[:, k] for k in range(n + 1)])
 
 
 class _ValueTerms:
@@ -173,11 +176,11 @@ def _objective_blocks(costs: CostBuilder, value: _ValueTerms, p: _Point) -> tupl
 
 
 def _linearised_dynamics(model: PredictionModel, p: _Point) -> tuple[list[ca.SX], list[ca.SX]]:
-    """Per stage ``k < N``: the Jacobian ``[A_k B_k] (nx, nx+nu)`` of ``F`` and the gap ``F(x_k, u_k) - x_(k+1)``."""
-    f_d = model.discrete_dynamics()
+    """Per stage ``k < N``: the Jacobian ``[A_k B_k] (nx, nx+nu)`` of ``F`` and the gap ``F(x_k, u_k, p) - x_(k+1)``."""
+    f_d = ModelView(model).parametric_dynamics()
     jacobians, gaps = [], []
     for x, u, x_next in zip(p.xs[:-1], p.us, p.xs[1:], strict=True):
-        f = f_d(x, u)
+        f = f_d(x, u, p.p)
         jacobians.append(ca.densify(ca.jacobian(f, ca.vertcat(x, u))))
         gaps.append(f - x_next)
     return jacobians, gaps
@@ -216,7 +219,7 @@ def _step_bounds(model: PredictionModel, p: _Point, eliminate_x0: bool) -> tuple
 
 
 def _assembly_function(costs: CostBuilder, value: _ValueTerms, eliminate_x0: bool) -> ca.Function:
-    """The scalar part: ``Function([w, x0, ref, V, G, HQ, HS], [h, g, a, gap, lbx, ubx, cost])``."""
+    """The scalar part: ``Function([w, x0, ref, p, V, G, HQ, HS], [h, g, a, gap, lbx, ubx, cost])``."""
     m, s = costs.model, costs.settings
     p = _point(m, s.horizon, eliminate_x0)
     first = m.nx if eliminate_x0 else 0  # the first QP variable
@@ -226,7 +229,7 @@ def _assembly_function(costs: CostBuilder, value: _ValueTerms, eliminate_x0: boo
     jacobians, gaps = _linearised_dynamics(m, p)
     lbx, ubx = _step_bounds(m, p, eliminate_x0)
     outs = [_hessian(h_blocks, m, s, first), ca.vertcat(*g_blocks), _gap_matrix(jacobians, m, first), ca.vertcat(*gaps)]
-    return ca.Function("sqp_qp_data", [p.w, p.x0, p.ref, *value.symbols], [*outs, lbx, ubx, cost])
+    return ca.Function("sqp_qp_data", [p.w, p.x0, p.ref, p.p, *value.symbols], [*outs, lbx, ubx, cost])
 
 
 def _value_points_function(costs: CostBuilder, value: _ValueTerms, eliminate_x0: bool) -> ca.Function:
@@ -270,9 +273,10 @@ def build_qp_data_function(
 ) -> ca.Function:
     """The Gauss-Newton QP of ``settings.mode`` at a linearisation point.
 
-    ``Function([w, x0, ref, theta], [h, g, a, gap, lbx, ubx, cost])``: the QP in the step ``dw`` is
+    ``Function([w, x0, ref, theta, p], [h, g, a, gap, lbx, ubx, cost])``: the QP in the step ``dw`` is
     ``min 1/2 dw' h dw + g' dw`` s.t. ``a dw = -gap`` and ``lbx <= dw <= ubx``; ``cost`` is the objective at ``w``;
-    ``ref`` holds the references as columns ``(nr, N+1)``, ``theta`` the value weights. The state part of the first
+    ``ref`` holds the references as columns ``(nr, N+1)``, ``theta`` the value weights, ``p`` the model's parameters
+    (``(0,)`` when it declares none). The state part of the first
     stage is fixed by ``dx0 = x0 - w[:nx]``. With ``eliminate_x0`` the point's first state is ``x0`` itself and the QP
     is in ``dw[nx:]`` only (the step function's form: HPIPM then has no zero-width bounds on stage 0).
     """
@@ -282,9 +286,10 @@ def build_qp_data_function(
     n, nx = settings.horizon, model.nx
     w, x0 = ca.MX.sym("w", n * (nx + model.nu) + nx), ca.MX.sym("x0", nx)
     ref, theta = ca.MX.sym("ref", model.nr, n + 1), ca.MX.sym("theta", costs.n_theta)
-    outs = assemble(w, x0, ref, *_value_oracle(costs, value, eliminate_x0, w, x0, ref, theta))
+    params = ca.MX.sym("p", len(ModelView(model).model_parameters))
+    outs = assemble(w, x0, ref, params, *_value_oracle(costs, value, eliminate_x0, w, x0, ref, theta))
     names_out = ["h", "g", "a", "gap", "lbx", "ubx", "cost"]
-    return ca.Function("sqp_qp_data", [w, x0, ref, theta], outs, ["w", "x0", "ref", "theta"], names_out)
+    return ca.Function("sqp_qp_data", [w, x0, ref, theta, params], outs, ["w", "x0", "ref", "theta", "p"], names_out)
 
 
 # ---- the step's functions ------------------------------------------------------------------------------------------
@@ -293,7 +298,7 @@ def build_qp_data_function(
 def build_step_function(model: PredictionModel, settings: MpcSettings, value_spec: ValueSpec | None) -> ca.Function:
     """The fused SQP iteration of ``settings.mode``.
 
-    ``Function([w, x0, ref, theta], [w_next, cost, violation, x_tail, lam_a, lam_x, action, finite])``: ``w`` is
+    ``Function([w, x0, ref, theta, p], [w_next, cost, violation, x_tail, lam_a, lam_x, action, finite])``: ``w`` is
     the interleaved primal ``[x0 u0 ... xN]``, ``ref`` the references ``(nr, N+1)``. The QP is that of
     :func:`build_qp_data_function` with ``eliminate_x0``. ``w_next = [x0; w[nx:] + dw]``, ``cost`` is the objective
     at the linearisation point, ``violation`` the QP step's largest constraint violation (for the caller to check,
@@ -304,8 +309,8 @@ def build_step_function(model: PredictionModel, settings: MpcSettings, value_spe
     """
     nx, nu = model.nx, model.nu
     data = build_qp_data_function(model, settings, value_spec, eliminate_x0=True)
-    w, x0, ref, theta = (ca.MX.sym(data.name_in(i), data.sparsity_in(i)) for i in range(4))
-    hess, grad, a_qp, gaps, lbx, ubx, cost = data(w, x0, ref, theta)
+    w, x0, ref, theta, params = (ca.MX.sym(data.name_in(i), data.sparsity_in(i)) for i in range(5))
+    hess, grad, a_qp, gaps, lbx, ubx, cost = data(w, x0, ref, theta, params)
     # qpOASES prints its licence banner through CasADi's stream (Python's stdout) here, and again when the first
     # call creates its solver (StepFunction.iterate), whatever its printLevel.
     with contextlib.redirect_stdout(io.StringIO()):
@@ -317,27 +322,29 @@ def build_step_function(model: PredictionModel, settings: MpcSettings, value_spe
     )
     w_next = ca.vertcat(x0, w[nx:] + dw)
     nw = w.shape[0]
-    x_tail = model.discrete_dynamics()(w_next[nw - nx :], w_next[nw - nx - nu : nw - nx])
+    x_tail = ModelView(model).parametric_dynamics()(w_next[nw - nx :], w_next[nw - nx - nu : nw - nx], params)
     outs = {"w_next": w_next, "cost": cost, "violation": violation, "x_tail": x_tail}
     outs["lam_a"], outs["lam_x"] = sol["lam_a"], sol["lam_x"]
     outs["action"] = model.action_function()(x0, w_next[nx : nx + nu])
     # NaN and inf propagate through the sums.
     outs["finite"] = cost + sum(ca.sumsqr(outs[k]) for k in ("w_next", "x_tail", "action") if k in outs)
-    names_in = ["w", "x0", "ref", "theta"]
-    return ca.Function(f"sqp_step_{settings.mode}", [w, x0, ref, theta], list(outs.values()), names_in, list(outs))
+    names_in = ["w", "x0", "ref", "theta", "p"]
+    return ca.Function(f"sqp_step_{settings.mode}", [w, x0, ref, theta, params], list(outs.values()), names_in, list(outs))
 
 
 def build_prepare_function(model: PredictionModel, settings: MpcSettings) -> ca.Function:
     """The start of a control step as one CasADi function, from the model's ``observation_function`` and
     ``shift_function`` (``model`` is a :class:`~sb3_dvmpc.mpc.interface.ModelView`, whose shift defaults to none).
 
-    ``Function([obs, obs_prev, z_prev, x_tail, has_warm], [z, x0, ref, warm])``: ``z`` is the initial guess in the
+    ``Function([obs, obs_prev, z_prev, x_tail, has_warm, p], [z, x0, ref, warm])``: ``z`` is the initial guess in the
     padded plan layout ``(N+1, nx+nu)`` row-major (row N's input part zero): the previous plan ``z_prev`` (planned
     for ``obs_prev``, with its appended state ``x_tail``) shifted by one stage into ``obs``'s frame, if
     ``has_warm`` is 1 and its state 1 lies within ``warm_start_tolerance`` of ``x0`` (then ``warm`` is 1), else
-    the cold guess (``x0`` rolled out with zero input). ``z``'s first state is ``x0``.
+    the cold guess (``x0`` rolled out with zero input under the parameters ``p``). ``z``'s first state is ``x0``.
     """
     n, nx, nu = settings.horizon, model.nx, model.nu
+    f_d = ModelView(model).parametric_dynamics()
+    params = ca.MX.sym("p", f_d.nnz_in(2))
     obs_fn = model.observation_function(n)
     n_obs = obs_fn.nnz_in(0)
     obs, obs_prev = ca.MX.sym("obs", n_obs), ca.MX.sym("obs_prev", n_obs)
@@ -347,20 +354,23 @@ def build_prepare_function(model: PredictionModel, settings: MpcSettings) -> ca.
     xs_warm = model.shift_function(n + 1)(ca.horzcat(z_prev[:nx, 1:], x_tail), obs_prev, obs)
     us_warm = ca.horzcat(z_prev[nx:, 1:n], z_prev[nx:, n - 1])  # the last input repeated
     warm = ca.logic_and(has_warm > 0.5, ca.mmax(ca.fabs(xs_warm[:, 0] - x0)) <= settings.warm_start_tolerance)
-    xs_cold = model.discrete_dynamics().mapaccum(n)(x0, ca.MX.zeros(nu, n))
+    xs_cold = f_d.mapaccum(n)(x0, ca.MX.zeros(nu, n), ca.repmat(params, 1, n))
     xs = ca.horzcat(x0, ca.if_else(warm, xs_warm[:, 1:], xs_cold))
     us = ca.horzcat(ca.if_else(warm, us_warm, ca.MX.zeros(nu, n)), ca.MX.zeros(nu, 1))
     fn = ca.Function(
         "sqp_prepare",
-        [obs, obs_prev, z_flat, x_tail, has_warm],
+        [obs, obs_prev, z_flat, x_tail, has_warm, params],
         [ca.vec(ca.vertcat(xs, us)), x0, ca.vec(ref), warm],
-        ["obs", "obs_prev", "z_prev", "x_tail", "has_warm"],
+        ["obs", "obs_prev", "z_prev", "x_tail", "has_warm", "p"],
         ["z", "x0", "ref", "warm"],
     )
     return fn.expand()  # scalar code: a few hundred operations, cheaper without MX's per-node overhead
 
 
 def build_rollout_function(model: PredictionModel, horizon: int) -> ca.Function:
-    """``Function([x0 (nx,), u (nu, N)], [x (nx, N+1)])``: the states of ``x0`` under the inputs ``u`` through ``F``."""
-    x0, us = ca.MX.sym("x0", model.nx), ca.MX.sym("u", model.nu, horizon)
-    return ca.Function("rollout", [x0, us], [ca.horzcat(x0, model.discrete_dynamics().mapaccum(horizon)(x0, us))])
+    """``Function([x0 (nx,), u (nu, N), p (n_p,)], [x (nx, N+1)])``: the states of ``x0`` under the inputs ``u``
+    through ``F`` with the parameters ``p``."""
+    f_d = ModelView(model).parametric_dynamics()
+    x0, us, params = ca.MX.sym("x0", model.nx), ca.MX.sym("u", model.nu, horizon), ca.MX.sym("p", f_d.nnz_in(2))
+    xs = f_d.mapaccum(horizon)(x0, us, ca.repmat(params, 1, horizon))
+    return ca.Function("rollout", [x0, us, params], [ca.horzcat(x0, xs)])

@@ -24,6 +24,7 @@ from stable_baselines3.common.utils import polyak_update, safe_mean
 from sb3_dvmpc.buffers import PlanStateBuffer, SymmetricNStepReplayBuffer
 from sb3_dvmpc.evaluation import StepData
 from sb3_dvmpc.gate import ActorGate
+from sb3_dvmpc.identification import FIT_STATUSES, ParameterIdentifier
 from sb3_dvmpc.mpc.interface import ModelView, check_prediction_model
 from sb3_dvmpc.policies import MpcPolicy
 
@@ -149,6 +150,13 @@ class DVMPC(OffPolicyAlgorithm):
         warning at construction), since the buffer's rows hold one step of every env.
     :param gate_env: The env the gate drives (a fresh one, never the training env); ``None`` makes one with
         ``gymnasium.make`` from the training env's spec
+    :param identify: Identify the prediction model's declared ``model_parameters`` (e.g. an actuator lag) from the
+        replay and plan with them (:mod:`sb3_dvmpc.identification`); on by default where the model declares any, and
+        without effect where it declares none. ``False`` plans at the priors throughout (the paper's setting).
+    :param identify_every: Env steps between identification updates (>= 1)
+    :param identify_batch_size: One-step transitions each update fits, drawn from the replay (>= 1)
+    :param identify_kwargs: Keyword arguments of :class:`~sb3_dvmpc.identification.ParameterIdentifier` (the prior's
+        weight, the cap per update, the robust loss's threshold, the excitation threshold, ...)
     :param torch_threads: CPU threads torch may use during ``learn()`` (restored afterwards). The critic is tiny, so
         a second thread adds synchronisation and no speed, and competes with the MPC and other processes for the
         cores; ``None`` keeps torch's setting.
@@ -203,6 +211,10 @@ class DVMPC(OffPolicyAlgorithm):
         gate_confirm_episodes: int = 10,
         gate_to_replay: bool = True,
         gate_env: gym.Env | None = None,
+        identify: bool = True,
+        identify_every: int = 250,
+        identify_batch_size: int = 1024,
+        identify_kwargs: dict[str, Any] | None = None,
         torch_threads: int | None = 1,
         action_noise: ActionNoise | None = None,
         replay_buffer_class: type[ReplayBuffer] | None = None,
@@ -238,6 +250,13 @@ class DVMPC(OffPolicyAlgorithm):
         self.gate_env = gate_env
         self.gate: ActorGate | None = None
         """The gate's state (its measured returns, decisions and env steps) once it has run."""
+        self.identify, self.identify_every = bool(identify), int(identify_every)
+        self.identify_batch_size, self.identify_kwargs = int(identify_batch_size), dict(identify_kwargs or {})
+        self.identifier: ParameterIdentifier | None = None
+        """The model's parameter fit (rebuilt, not saved), or None where nothing is identified."""
+        self.identification_counts: dict[str, int] = dict.fromkeys(FIT_STATUSES, 0)
+        """Identification updates so far by how they ended (:data:`~sb3_dvmpc.identification.FIT_STATUSES`)."""
+        self._last_identified = 0
         self.torch_threads = torch_threads
         if _init_setup_model:
             self._setup_model()
@@ -264,14 +283,16 @@ class DVMPC(OffPolicyAlgorithm):
             "gate_episodes": isinstance(args["gate_episodes"], int) and args["gate_episodes"] >= 1,
             "gate_tolerance": args["gate_tolerance"] >= 0.0,
             "gate_confirm_episodes": isinstance(args["gate_confirm_episodes"], int) and args["gate_confirm_episodes"] >= 0,
+            "identify_every": isinstance(args["identify_every"], int) and args["identify_every"] >= 1,
+            "identify_batch_size": isinstance(args["identify_batch_size"], int) and args["identify_batch_size"] >= 1,
         }
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(
                     f"DVMPC {name}={args[name]!r} is invalid: gamma and tau in (0, 1], n_steps and batch_size "
                     "ints >= 1, beta, weight_decay, value_prior_weight, value_prior_margin, plan_conservatism and "
-                    "gate_tolerance >= 0, learning_starts, gate_every and gate_confirm_episodes ints >= 0, gate_first "
-                    "and gate_episodes ints >= 1, torch_threads None or an int >= 1."
+                    "gate_tolerance >= 0, learning_starts, gate_every and gate_confirm_episodes ints >= 0, gate_first, "
+                    "gate_episodes, identify_every and identify_batch_size ints >= 1, torch_threads None or an int >= 1."
                 )
 
     # ------------------------------------------------------------------ set-up
@@ -304,6 +325,14 @@ class DVMPC(OffPolicyAlgorithm):
         self._plan_rng = np.random.default_rng(self.seed)
         self._warned_positive_reward = False
         self._check_gate_env()
+        self._setup_identifier()
+
+    def _setup_identifier(self) -> None:
+        """The parameter fit, where identification is on and the model declares parameters (its arguments checked here,
+        at construction)."""
+        model = ModelView(self.policy.prediction_model)
+        wanted = self.identify and bool(model.model_parameters)
+        self.identifier = ParameterIdentifier(model, **self.identify_kwargs) if wanted else None
 
     def _check_gate_env(self) -> None:
         """A gate needs an env to drive: ``gate_env``, or a copy of the training env made from its spec. Without
@@ -613,6 +642,7 @@ class DVMPC(OffPolicyAlgorithm):
             if self.plan_conservatism > 0:
                 logs.setdefault("plan_gap", []).append(parts["plan_gap"].item())
         self.policy.set_training_mode(False)
+        self._maybe_identify()
         if self.gate_every > 0:
             self._maybe_gate()
         else:
@@ -624,6 +654,32 @@ class DVMPC(OffPolicyAlgorithm):
         for key, values in logs.items():
             if values:
                 self.logger.record(f"train/{key}", float(np.mean(values)))
+
+    def _maybe_identify(self) -> None:
+        """Fit the model's parameters to a replay batch every ``identify_every`` env steps and plan with the result;
+        a fit that does not end ``"updated"`` changes nothing, and is counted (``model/identification_<status>``)."""
+        if self.identifier is None or self.num_timesteps - self._last_identified < self.identify_every:
+            return
+        self._last_identified = self.num_timesteps
+        obs, actions, next_obs = self.identification_batch(self.identify_batch_size)
+        result = self.identifier.fit(obs, actions, next_obs, self.policy.model_parameters.cpu().numpy())
+        self.identification_counts[result.status] += 1
+        if result.status == "updated":
+            self.policy.set_model_parameters(result.params)
+        for spec, value in zip(self.identifier.specs, self.policy.model_parameters.cpu().numpy(), strict=True):
+            self.logger.record(f"model/{spec.name}", float(value))
+        for status, count in self.identification_counts.items():
+            self.logger.record(f"model/identification_{status}", count)
+
+    def identification_batch(self, batch_size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Up to ``batch_size`` one-step transitions ``(obs (B, obs_dim), action (B, n_act), next_obs (B, obs_dim))``
+        drawn from the replay's stored rows (the n-step samples are the critic's), actions as the env took them."""
+        buffer = self.replay_buffer
+        rows = buffer.buffer_size if buffer.full else buffer.pos
+        flat = self._plan_rng.choice(rows * buffer.n_envs, size=min(batch_size, rows * buffer.n_envs), replace=False)
+        idx, env = np.divmod(flat, buffer.n_envs)
+        actions = self.policy.unscale_action(buffer.actions[idx, env].astype(np.float64))
+        return buffer.observations[idx, env].astype(np.float64), actions, buffer.next_observations[idx, env].astype(np.float64)
 
     def _training_env_spec(self) -> gym.envs.registration.EnvSpec | None:
         """The training env's spec, from which the gate makes its own env (``None`` if it has none)."""
@@ -767,7 +823,7 @@ class DVMPC(OffPolicyAlgorithm):
         # planner's recent states (like the replay buffer, they refill as the loaded model acts).
         return [
             *super()._excluded_save_params(), "critic", "critic_target", "_ep_sq_error", "_ep_steps", "gate_env",
-            "_warned_positive_reward", "plan_states",
+            "_warned_positive_reward", "plan_states", "identifier",
         ]  # fmt: skip
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

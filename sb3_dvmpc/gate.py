@@ -79,6 +79,9 @@ class ActorGate:
     """A copy of the training policy whose MPC drives the gate's episodes (built at the first gate)."""
     incumbent: float | None = None
     """Mean return of the incumbent weights on the gate's starts (None until first measured)."""
+    model_parameters: np.ndarray | None = None
+    """The model parameters the incumbent's and the best returns were measured with: a policy that plans with others
+    (identified since) is a new controller, whose incumbent is measured again and becomes the best."""
     best: float | None = None
     env_steps: int = 0
     """Env steps the gate's episodes have taken."""
@@ -94,6 +97,7 @@ class ActorGate:
         if self.evaluator is None:
             self.evaluator = policy.clone()
         self.evaluator.set_actor_parameters(theta)
+        self.evaluator.set_model_parameters(policy.model_parameters.cpu().numpy())
         self.evaluator.reset()
         seed, n_episodes = (self.seed, self.n_episodes) if seed is None else (seed, n_episodes or self.n_episodes)
         records = run_episodes(self.evaluator, self.env, n_episodes, seed=seed, callback=self.record)
@@ -107,9 +111,12 @@ class ActorGate:
     def decide(self, policy: MpcPolicy, steps: int) -> GateDecision:
         """Evaluate the critic's current weights against the policy's actor weights; on acceptance, make them the
         policy's actor weights. Returns what was decided (also appended to :attr:`history`)."""
-        if self.incumbent is None:
+        params = policy.model_parameters.cpu().numpy()
+        changed = self.model_parameters is not None and not np.array_equal(params, self.model_parameters)
+        if self.incumbent is None or changed:
             self.incumbent = self.mean_return(policy, policy.actor_parameters.cpu().numpy())
             self.best = self.incumbent
+        self.model_parameters = params.copy()
         assert self.best is not None
         theta = policy.value_net.mpc_parameters()
         returns = self.returns(policy, theta) if np.all(np.isfinite(theta)) else []

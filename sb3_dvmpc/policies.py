@@ -256,6 +256,8 @@ class MpcPolicy(BasePolicy):
         # The weights the MPC acts with (the MPC parameter order), saved with the policy: the critic's after every
         # update, unless DVMPC gates the updates; then the last accepted ones.
         self.register_buffer("actor_parameters", th.as_tensor(self.value_net.mpc_parameters()))
+        # The model parameters the MPC plans with (the priors until DVMPC identifies them), saved with the policy.
+        self.register_buffer("model_parameters", th.as_tensor(self._model.parameter_priors, dtype=th.float64))
         self.solver = MpcSolver(self._model, self.settings, self.value_spec)
         self._obs_low = np.asarray(observation_space.low, dtype=np.float64)
         self._obs_high = np.asarray(observation_space.high, dtype=np.float64)
@@ -319,6 +321,7 @@ class MpcPolicy(BasePolicy):
         mpc_kwargs = {**self.mpc_kwargs, **changes}
         settings = MpcSettings(**{**mpc_kwargs, "mode": mode})
         self.solver = MpcSolver(self.prediction_model, settings, self.value_spec)
+        self.solver.set_model_parameters(self.model_parameters.cpu().numpy())
         self.mpc_kwargs, self.settings = mpc_kwargs, settings
         self.sync_mpc()
 
@@ -362,13 +365,25 @@ class MpcPolicy(BasePolicy):
         self.solver.set_value_parameters(theta)
         self.actor_parameters.copy_(th.as_tensor(theta, dtype=self.actor_parameters.dtype))
 
+    def set_model_parameters(self, params: np.ndarray) -> None:
+        """Make ``params`` (the order of the prediction model's ``model_parameters``) the model parameters the MPC
+        plans with, e.g. identified ones; a parameter update, no rebuild.
+
+        :raises ValueError: if a value is not finite or outside its declared bounds; nothing changes then
+        """
+        self.solver.set_model_parameters(params)
+        self.model_parameters.copy_(th.as_tensor(np.asarray(params, dtype=np.float64)))
+
     def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True, assign: bool = False) -> Any:  # type: ignore[override]
-        """Load the critic, its target and the actor's weights, and pass the actor's to the MPC (a state dict saved
-        before the actor had weights of its own acts with its critic's)."""
+        """Load the critic, its target, the actor's weights and the model parameters, and pass them to the MPC (a
+        state dict saved before the actor had weights of its own acts with its critic's, one saved before model
+        parameters existed plans at the priors)."""
         state_dict = dict(state_dict)
         old = "actor_parameters" not in state_dict
         state_dict.setdefault("actor_parameters", self.actor_parameters)
+        state_dict.setdefault("model_parameters", th.as_tensor(self._model.parameter_priors, dtype=th.float64))
         result = super().load_state_dict(state_dict, strict=strict, assign=assign)
+        self.solver.set_model_parameters(self.model_parameters.cpu().numpy())
         if old:
             self.sync_mpc()
         else:

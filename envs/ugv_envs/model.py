@@ -6,6 +6,9 @@ This is the single source of truth for the robot model (as gymnasium's ``phys2d`
 * :func:`plant_ode` is the simulated robot. It is the same unicycle, except that the turning rate follows a
   first-order lag ``d omega/dt = (omega_cmd - omega) / tau`` (the paper's model mismatch, Appendix "Model mismatch
   experiment"). With ``tau = 0`` the plant and the nominal model agree exactly.
+* :func:`lag_deficit` (and :func:`lagged_turn_rate`) is that lag's exact solution over a control period, and
+  :func:`lagged_unicycle_step` the MPC's model of the lagged robot, with ``tau`` an input (identified online,
+  ``ugv_envs.prediction``); at ``tau = 0`` it is :func:`unicycle_step`.
 
 Every function but the plant's step of one control period (:func:`command_rates`, :func:`plant_step`: numpy only)
 takes numpy arrays or CasADi symbols (``SX``/``MX``/``DM``) and returns the same kind.
@@ -219,6 +222,45 @@ def _plant_period_function(dt: float, substeps: int, lagged: bool) -> ca.Functio
 
         z = rk4_step(lambda s, t, rates=rates: f(s, rates, t), z, h)
     return ca.Function("plant_period", [z0, ca.vertcat(a, alpha, w_start, tau)], [z])
+
+
+def lag_deficit(t: Any, d0: Any, alpha: Any, tau: Any) -> Any:
+    """How far the turning rate lags its command ``t`` seconds into a control period, ``omega - (w_cmd + alpha t)``,
+    from ``d0`` at its start, while the command ramps at ``alpha`` and the rate follows it through :func:`plant_ode`'s
+    lag: the exact solution ``(d0 + alpha tau) exp(-t / tau) - alpha tau``, and 0 at ``tau = 0`` (the ideal response),
+    so that the model is continuous in ``tau`` down to the nominal one. Numpy scalars or CasADi expressions."""
+    if _is_casadi(t, d0, alpha, tau):
+        safe = ca.fmax(tau, 1e-12)  # the branch not taken must stay finite for CasADi's if_else
+        return ca.if_else(tau > 0, (d0 + alpha * tau) * ca.exp(-t / safe) - alpha * tau, 0.0)
+    if tau <= 0:
+        return 0.0 * d0
+    return (d0 + alpha * tau) * np.exp(-t / tau) - alpha * tau
+
+
+def lagged_turn_rate(t: Any, w_cmd: Any, w_meas: Any, alpha: Any, tau: Any) -> Any:
+    """The turning rate ``t`` seconds into a control period that starts at the command ``w_cmd`` and the measured rate
+    ``w_meas``, the command ramping at ``alpha``: ``w_cmd + alpha t + lag_deficit(t, w_meas - w_cmd, alpha, tau)``."""
+    return w_cmd + alpha * t + lag_deficit(t, w_meas - w_cmd, alpha, tau)
+
+
+def lagged_unicycle_step(x: ca.SX, u: ca.SX, tau: ca.SX, params: UnicycleParams) -> ca.SX:
+    """One control period of the unicycle whose turning rate lags its command: the MPC's model of the plant.
+
+    The state is ``[x, y, psi, v, omega_cmd, d]``: the nominal five, whose ``omega_cmd`` the input ``alpha`` ramps,
+    and the lag ``d = omega - omega_cmd`` of the measured rate behind the command. RK4 integrates the nominal states as
+    :func:`unicycle_step` does, except that the heading turns at the command plus :func:`lag_deficit` at each stage's
+    time; ``d`` at the end is that deficit's exact value. At ``tau = 0`` the deficit is 0 throughout: the step equals
+    :func:`unicycle_step` and ``d`` is 0 whatever it was, so the extra state is decoupled from the rest (it changes
+    no plan, and no QP step of the other variables).
+    """
+    w_cmd, d0, alpha = x[4], x[5], u[1]
+
+    def rhs(s: ca.SX, t: float) -> ca.SX:
+        rate = w_cmd + alpha * t + lag_deficit(t, d0, alpha, tau)
+        return ca.vertcat(s[3] * ca.cos(s[2]), s[3] * ca.sin(s[2]), rate, u[0], u[1])
+
+    s = rk4_step(rhs, x[:NX], params.dt)
+    return ca.vertcat(s, lag_deficit(params.dt, d0, alpha, tau))
 
 
 def casadi_dynamics(params: UnicycleParams | None = None) -> ca.Function:

@@ -41,7 +41,17 @@ import numpy as np
 from robot_common.angles import nearest_turns, wrap_angle
 from ugv_envs import symmetry
 from ugv_envs.frenet import CMD_SLICE, PREVIEW_START
-from ugv_envs.model import NU, NX, UnicycleParams, casadi_discrete_dynamics, casadi_dynamics, command_to_action
+from ugv_envs.model import (
+    NU,
+    NX,
+    UnicycleParams,
+    action_to_command,
+    casadi_discrete_dynamics,
+    casadi_dynamics,
+    command_to_action,
+    lagged_turn_rate,
+    lagged_unicycle_step,
+)
 from ugv_envs.paths import V_REF
 from ugv_envs.rewards import REWARD_FUNCTIONS, REWARD_TYPES
 
@@ -113,7 +123,8 @@ class UGVPredictionModel:
         )
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, UGVPredictionModel) and self._key() == other._key()
+        # The lagged model plans in other states (nx): a model of another kind, not an equal one.
+        return isinstance(other, UGVPredictionModel) and (self.nx, *self._key()) == (other.nx, *other._key())
 
     def __hash__(self) -> int:
         return hash(self._key())
@@ -239,8 +250,7 @@ class UGVPredictionModel:
         if not 1 <= horizon <= self.preview_steps:
             raise ValueError(f"horizon={horizon} is outside the allowed range 1..{self.preview_steps} (the preview length).")
         obs = ca.SX.sym("obs", self.obs_dim)
-        l = self.params.l  # noqa: E741
-        x0 = ca.vertcat(obs[0] - l * ca.cos(obs[2]), obs[1] - l * ca.sin(obs[2]), obs[2], obs[CMD_SLICE])
+        x0 = self._initial_state(obs)
         n_poses = min(horizon + 1, self.preview_steps)
         # The preview is interleaved pose by pose: read column-major, column j - 1 is pose j.
         poses = ca.horzcat(ca.SX.zeros(3, 1), ca.reshape(obs[PREVIEW_START : PREVIEW_START + 3 * n_poses], 3, n_poses))
@@ -251,6 +261,11 @@ class UGVPredictionModel:
         ref = ca.vertcat(poses[:, : horizon + 1], rates[:, : horizon + 1])
         return ca.Function("split_observation", [obs], [x0, ref], ["obs"], ["x0", "ref"])
 
+    def _initial_state(self, obs: ca.SX) -> ca.SX:
+        """The MPC's initial state ``(nx,)``: the axle centre in the reference frame and the last command."""
+        l = self.params.l  # noqa: E741
+        return ca.vertcat(obs[0] - l * ca.cos(obs[2]), obs[1] - l * ca.sin(obs[2]), obs[2], obs[CMD_SLICE])
+
     def shift_function(self, n_states: int) -> ca.Function:
         """``Function([x (5, n_states), obs_prev, obs_next], [x (5, n_states)])``, states as columns: a plan re-expressed
         from ``obs_prev``'s reference frame in the next one.
@@ -260,7 +275,7 @@ class UGVPredictionModel:
         (``robot_common.angles.nearest_turns``), so that a plan compares with the next initial state although the
         observation wraps angles.
         """
-        x = ca.SX.sym("x", NX, n_states)
+        x = ca.SX.sym("x", self.nx, n_states)
         obs_prev, obs_next = ca.SX.sym("obs_prev", self.obs_dim), ca.SX.sym("obs_next", self.obs_dim)
         dx, dy, dpsi = obs_prev[PREVIEW_START], obs_prev[PREVIEW_START + 1], obs_prev[PREVIEW_START + 2]
         c, s = ca.cos(dpsi), ca.sin(dpsi)
@@ -274,6 +289,86 @@ class UGVPredictionModel:
         """``Function([x0 (5,), u0 (2,)], [action (2,)])``: the normalised next command ``command_to_action([v0 + a0 dt,
         omega0 + alpha0 dt])``, clipped to [-1, 1]."""
         p = self.params
-        x0, u0 = ca.SX.sym("x0", NX), ca.SX.sym("u0", NU)
+        x0, u0 = ca.SX.sym("x0", self.nx), ca.SX.sym("u0", NU)
         action = command_to_action(ca.vertcat(x0[3] + u0[0] * p.dt, x0[4] + u0[1] * p.dt), p)
         return ca.Function("action_from_plan", [x0, u0], [ca.fmin(ca.fmax(action, -1.0), 1.0)], ["x0", "u0"], ["action"])
+
+
+TURN_LAG: dict[str, Any] = {"name": "turn_time_constant", "prior": 0.0, "lower": 0.0, "upper": 2.0, "scale": 1.0}
+"""The turning lag ``tau`` in seconds as an identifiable parameter (``sb3_dvmpc.mpc.interface.ModelParameter``'s
+fields): its prior 0 is the nominal model (the MPC then plans as :class:`UGVPredictionModel`), its bounds cover the
+envs' lags (the paper's 0 to 1 s) with room."""
+
+
+class LaggedUGVPredictionModel(UGVPredictionModel):
+    """The UGV's prediction model with the turning lag in it, its time constant identified from the replay.
+
+    The MPC's state gains the measured turning rate's lag behind the command: ``x = [x, y, psi, v, omega_cmd, d]``,
+    ``d = obs[4] - obs[6]`` (the measurement less the last command), and the model is
+    :func:`ugv_envs.model.lagged_unicycle_step`, the lag's exact solution, with ``tau`` the declared parameter
+    :data:`TURN_LAG`. At the prior ``tau = 0``, ``d`` is decoupled from the rest and every plan equals
+    :class:`UGVPredictionModel`'s: the warm start's check reads the measured ``d`` (the shift puts it into the shifted
+    plan's first state), so a lag the model does not predict never turns a warm start cold. The value input, the reward
+    and Expert's error read the first five states, so the critic is the same function of the observation.
+
+    :func:`identification_residual` predicts the next measured turning rate from the observation's measured rate,
+    its last command and the action's new command, ramped within the acceleration limit as the robot's low-level
+    controller does (``ugv_envs.model.command_rates``). That prediction is exact at the true ``tau`` wherever the last
+    command is the ramp's end, i.e. unless the previous command exceeded the acceleration limit. A straight path at a
+    constant speed, where the rate and the command stay zero, leaves ``tau`` unidentified: every value predicts the
+    same rate there, and the fit keeps the prior. The continuous ``dynamics`` (DMPC's Lie stage) is not given.
+
+    :param params: the robot's physical parameters (the env's)
+    :param preview_steps: the env's preview length P
+    :param reward: ``"dense"`` or ``"sparse"``
+    :param value_rates: ``"relative"`` or ``"absolute"`` (see :class:`UGVPredictionModel`)
+    """
+
+    nx: int = NX + 1
+    model_parameters: tuple[dict[str, Any], ...] = (TURN_LAG,)
+    dynamics = None  # no continuous form at tau = 0: the Lie stage refuses this model by name
+
+    def __repr__(self) -> str:
+        return "Lagged" + super().__repr__()
+
+    def parametric_dynamics(self) -> ca.Function:
+        """``Function([x (6), u (2), p (1)], [x_next (6)])``: :func:`~ugv_envs.model.lagged_unicycle_step` with
+        ``tau = p[0]``."""
+        x, u, p = ca.SX.sym("x", self.nx), ca.SX.sym("u", NU), ca.SX.sym("p", 1)
+        return ca.Function("F", [x, u, p], [lagged_unicycle_step(x, u, p[0], self.params)], ["x", "u", "p"], ["x_next"])
+
+    def discrete_dynamics(self) -> ca.Function:
+        """The lagged model at the prior ``tau = 0``, ``Function([x (6), u (2)], [x_next (6)])``."""
+        x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", NU)
+        x_next = self.parametric_dynamics()(x, u, TURN_LAG["prior"])
+        return ca.Function("F", [x, u], [x_next], ["x", "u"], ["x_next"])
+
+    def identification_residual(self) -> ca.Function:
+        """``Function([obs, action (2), next_obs, p (1)], [r (1)])``: the next observation's measured turning rate
+        less the lag's prediction of it (see the class)."""
+        pr = self.params
+        obs, nxt = ca.SX.sym("obs", self.obs_dim), ca.SX.sym("next_obs", self.obs_dim)
+        action, p = ca.SX.sym("action", NU), ca.SX.sym("p", 1)
+        w_cmd = ca.fmin(ca.fmax(action_to_command(ca.fmin(ca.fmax(action, -1.0), 1.0), pr)[1], -pr.omega_max), pr.omega_max)
+        ramp0 = obs[CMD_SLICE][1]
+        alpha = ca.fmin(ca.fmax((w_cmd - ramp0) / pr.dt, -pr.alpha_max), pr.alpha_max)
+        r = nxt[4] - lagged_turn_rate(pr.dt, ramp0, obs[4], alpha, p[0])
+        return ca.Function("identification_residual", [obs, action, nxt, p], [r], ["obs", "action", "next_obs", "p"], ["r"])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The nominal bounds, and the lag within twice the turning-rate limit (rate and command each stay inside it)."""
+        x_lb, x_ub, u_lb, u_ub = super().bounds()
+        w = 2.0 * self.params.omega_max
+        return np.append(x_lb, -w), np.append(x_ub, w), u_lb, u_ub
+
+    def _initial_state(self, obs: ca.SX) -> ca.SX:
+        return ca.vertcat(super()._initial_state(obs), obs[4] - obs[CMD_SLICE][1])
+
+    def shift_function(self, n_states: int) -> ca.Function:
+        """The nominal shift, and the shifted plan's first lag the next observation's measured one: the warm start's
+        check then compares what the nominal model predicts, and the lag is measured, not predicted, at every step."""
+        x = ca.SX.sym("x", self.nx, n_states)
+        obs_prev, obs_next = ca.SX.sym("obs_prev", self.obs_dim), ca.SX.sym("obs_next", self.obs_dim)
+        out = super().shift_function(n_states)(x, obs_prev, obs_next)
+        out[5, 0] = obs_next[4] - obs_next[CMD_SLICE][1]
+        return ca.Function("shift_state", [x, obs_prev, obs_next], [out], ["x", "obs_prev", "obs_next"], ["x_shifted"])

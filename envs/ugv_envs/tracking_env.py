@@ -186,6 +186,7 @@ class UGVPathTrackingEnv(gym.Env):
     | `init_heading` | `0.5` | the same, inside `[-pi, pi]` | spread of `psi_e` (rad) |
     | `init_v`, `init_omega` | `(0.0, 0.8)`, `0.5` | the same, inside the limits | spread of `v` (m/s), `omega` (rad/s) |
     | `render_mode` | `None` | `None`, `"rgb_array"` | `(480, 480, 3)` frames of path, robot and preview |
+    | `model_turn_lag` | `False` | `bool` | the prediction model carries the turning lag, its `tau` identified online |
 
     A `random` path is drawn anew from `np_random` at every reset. Unknown values raise `ValueError` naming the
     allowed ones.
@@ -199,7 +200,9 @@ class UGVPathTrackingEnv(gym.Env):
 
     ```
 
-    `prediction_model()` returns the MPC's view of this robot (`ugv_envs.prediction.UGVPredictionModel`).
+    `prediction_model()` returns the MPC's view of this robot: `ugv_envs.prediction.UGVPredictionModel`, the nominal
+    unicycle, or with `model_turn_lag=True` `ugv_envs.prediction.LaggedUGVPredictionModel`, which declares the lag's
+    time constant (prior 0, the nominal model) for DVMPC to identify from its replay. The plant is the same either way.
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
@@ -220,8 +223,12 @@ class UGVPathTrackingEnv(gym.Env):
         init_v: float | Sequence[float] = (0.0, 0.8),
         init_omega: float | Sequence[float] = 0.5,
         render_mode: str | None = None,
+        model_turn_lag: bool = False,
     ) -> None:
         _check_choices(path, reward, start, render_mode)
+        if not isinstance(model_turn_lag, (bool, np.bool_)):
+            raise ValueError(f"model_turn_lag={model_turn_lag!r} must be a bool")
+        self.model_turn_lag = bool(model_turn_lag)
         self.params = _checked_params(preview_steps, dt)
         self.tau = _checked_tau(turn_time_constant, self.params.dt)
         self.turn_time_constant = self.tau
@@ -411,10 +418,12 @@ class UGVPathTrackingEnv(gym.Env):
 
     # ------------------------------------------------------------------ project API
     def prediction_model(self) -> Any:
-        """The MPC's view of this robot: ``UGVPredictionModel(params, preview_steps, reward)`` (picklable)."""
-        from ugv_envs.prediction import UGVPredictionModel
+        """The MPC's view of this robot: ``UGVPredictionModel(params, preview_steps, reward)``, or its lagged form with
+        ``model_turn_lag`` (picklable)."""
+        from ugv_envs.prediction import LaggedUGVPredictionModel, UGVPredictionModel
 
-        return UGVPredictionModel(params=self.params, preview_steps=self.preview_steps, reward=self.reward_type)
+        cls = LaggedUGVPredictionModel if self.model_turn_lag else UGVPredictionModel
+        return cls(params=self.params, preview_steps=self.preview_steps, reward=self.reward_type)
 
     @property
     def plant_state(self) -> np.ndarray:

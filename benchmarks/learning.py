@@ -18,6 +18,10 @@ Examples (the presets set reward, tau, steps and modes; ``--algo``/``--policy``/
     python benchmarks/learning.py target4 --algo action_noise_std=0.1 --tag t4_noise  # Gaussian exploration noise
     python benchmarks/learning.py target2 --no-goal-hint --tag t2_no_hint  # the model without value_input_goal
     python benchmarks/learning.py target2 --eval-paths figure_eight random --n-spread 4 --tag t2_unseen  # unseen paths
+    python benchmarks/learning.py target1 --env model_turn_lag=True --tag ident/target1  # the lag identified online
+
+Every table has the oracle beside Naive and Expert: both with the plant's true lag in their model, the physical limit.
+Each controller's return (over the episodes) is given as a cost ratio to the better of the two (1: the oracle's).
 
 Knob values are parsed as Python literals (``net_arch=[64,64]``, ``mode='dmpc'``).
 """
@@ -41,7 +45,15 @@ import torch as th
 from stable_baselines3.common.noise import NormalActionNoise
 
 from dvmpc_experiments.config import SPARSE_ENVELOPE
-from dvmpc_experiments.evaluation import ENV_IDS, EVAL_PATHS, baseline_policy, episode_scores, eval_episodes, evaluate
+from dvmpc_experiments.evaluation import (
+    ENV_IDS,
+    EVAL_PATHS,
+    baseline_policy,
+    episode_scores,
+    eval_episodes,
+    evaluate,
+    oracle_policy,
+)
 from dvmpc_experiments.hintless import without_goal
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.evaluation import CurveCallback
@@ -193,7 +205,18 @@ def baselines(cfg: dict[str, Any]) -> dict[str, Any]:
             key = baseline_key(mode, tau, solver)
             if key not in out:
                 out[key] = evaluate(baseline_policy(mode, "dense", tau, **solver), episodes, cfg["reward"], tau)
+        for mode in ("naive", "expert"):
+            oracle = oracle_policy(mode, "dense", tau)
+            out[baseline_key(f"{mode}_oracle", tau)] = evaluate(oracle, episodes, cfg["reward"], tau)
     return out
+
+
+def oracle_return(base: dict[str, Any], tau: float) -> float | None:
+    """The oracle's mean return over the episodes at ``tau``: the better of Naive's and Expert's with the true lag
+    (``None`` for a run stored before the oracle was measured)."""
+    keys = [k for m in ("naive", "expert") if (k := baseline_key(f"{m}_oracle", tau)) in base]
+    means = [np.mean([e["return"] for e in base[k]]) for k in keys]
+    return float(max(means)) if means else None
 
 
 def summarise(cfg: dict[str, Any], runs: list[dict[str, Any]], base: dict[str, Any]) -> dict[str, Any]:
@@ -227,6 +250,11 @@ def summarise(cfg: dict[str, Any], runs: list[dict[str, Any]], base: dict[str, A
                 entry["untrained_terminations"] = int(
                     sum(e["terminated"] for r in runs for e in r["untrained"][controller["name"]])
                 )
+            oracle = oracle_return(base, tau)
+            if oracle is not None:  # each seed's mean return as a cost ratio to the oracle's
+                entry["oracle_return"] = oracle
+                entry["oracle_cost_ratio_per_seed"] = (returns.mean(axis=1) / oracle).tolist()
+                entry["oracle_cost_ratio_mean"] = float(np.mean(entry["oracle_cost_ratio_per_seed"]))
             solver = solver_of(cfg, controller)
             if solver:
                 same = base[baseline_key("naive", tau, solver)]
@@ -265,6 +293,9 @@ def print_table(tag: str, cfg: dict[str, Any], summary: dict[str, Any], base: di
         if "same_solver_naive_score" in s:
             line += (f"; naive with this solver scores {s['same_solver_naive_score']:.2f}, score vs it "
                      f"{s['score_vs_same_solver_naive']:.2f}")  # fmt: skip
+        if "oracle_cost_ratio_mean" in s:
+            line += (f"; cost {s['oracle_cost_ratio_mean']:.2f}x the oracle's ({s['oracle_return']:.3f}; per seed "
+                     f"{', '.join(f'{x:.2f}' for x in s['oracle_cost_ratio_per_seed'])})")  # fmt: skip
         print(line)
         if cfg["reward"] == "sparse":
             print(f"{'':<22}inside box: " + ", ".join(f"{e}={v:.2f}" for e, v in s["inside_box_mean"].items()))

@@ -52,7 +52,7 @@ from sb3_dvmpc.evaluation import run_episode
 from sb3_dvmpc.mpc import CostBuilder, MpcSettings, MpcSolver, ValueNet, ValueSpec
 from sb3_dvmpc.mpc.interface import ModelView
 from sb3_dvmpc.mpc.settings import MODES, VALUE_MODES
-from ugv_envs.prediction import UGVPredictionModel
+from ugv_envs.prediction import LaggedUGVPredictionModel, UGVPredictionModel
 
 RESULTS = Path(__file__).resolve().parent / "results" / "mpc_speed.json"
 DAMPING = 0.03
@@ -78,21 +78,26 @@ DESIGNS: dict[str, dict[str, Any]] = {
     "icnn": {"spec": {"architecture": "icnn", "activation": "softplus", "envelope": 0.7, "goal_peak": True}, "settings": {}},
     "icnn, absolute rates": {"spec": {"architecture": "icnn", "activation": "softplus", "envelope": 0.7, "goal_peak": True},
                              "settings": {}, "model": {"value_rates": "absolute"}},
+    "icnn, lagged": {"spec": {"architecture": "icnn", "activation": "softplus", "envelope": 0.7, "goal_peak": True},
+                     "settings": {}, "lagged": 0.6},
 }
 """The value designs timed: ``mlp``, the paper's (a 2x64 tanh MLP, rank-one Gauss-Newton curvature, Lie-derivative
 DMPC stages; the design before the concave value), and ``icnn``, the package default (an input-convex 2x64 softplus
 network with the envelope and its maximum at the goal, its exact curvature, exact-difference DMPC stages), and the
 same with the UGV's value input in absolute rates (the design before the reference's rates: ``"model"`` holds the
-prediction model's arguments that differ)."""
+prediction model's arguments that differ), and the default on the model with the turning lag in it
+(``LaggedUGVPredictionModel``, one state more, its lag set to the identified value ``"lagged"``: what identification
+costs a step)."""
 
 
 def design_model(model: UGVPredictionModel, design: str) -> UGVPredictionModel:
     """The env's prediction model with the design's own arguments (``DESIGNS[design]["model"]``)."""
     changes = DESIGNS[design].get("model", {})
-    if not changes:
+    lagged = "lagged" in DESIGNS[design]
+    if not changes and not lagged:
         return model
     kwargs = {"params": model.params, "preview_steps": model.preview_steps, "reward": model.reward_type, **changes}
-    return UGVPredictionModel(**kwargs)
+    return (LaggedUGVPredictionModel if lagged else UGVPredictionModel)(**kwargs)
 
 
 def value_spec(model: UGVPredictionModel, design: str = "mlp") -> ValueSpec:
@@ -252,6 +257,8 @@ def rti_solver(
     )
     solver = MpcSolver(model, settings, spec)
     solver.set_value_parameters(theta)
+    if "lagged" in DESIGNS[design]:
+        solver.set_model_parameters(np.array([DESIGNS[design]["lagged"]]))
     solve = solve_function(solver)
     solve(_env(n).reset(seed=0)[0], True)  # build outside the timing
     label = f"{qp_solver} (u-reg {input_weight:g})" if input_weight > 0 else qp_solver
@@ -376,9 +383,10 @@ def row_specs(quick: bool) -> list[dict[str, Any]]:
         for value in ("random", "fitted"):
             for n in (5, 10, 20, 40):
                 specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, "value": value, "design": "icnn"})
-            for n in (5, 20):  # the design before the reference's rates, in the same run
-                specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, "value": value,
-                              "design": "icnn, absolute rates"})  # fmt: skip
+            for n in (5, 20):  # the design before the reference's rates, and the lagged model, in the same run
+                for design in ("icnn, absolute rates", "icnn, lagged"):
+                    specs.append({"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, "value": value,
+                                  "design": design})  # fmt: skip
             specs.append({"mode": mode, "qp_solver": "hpipm", "n": 5, "iterations": 1, "value": value})
     specs += [{"mode": mode, "qp_solver": "hpipm", "n": 5, "iterations": 1} for mode in ("naive", "expert")]
     return specs
@@ -492,11 +500,13 @@ def icnn_summary(rows: list[dict[str, Any]], mode: str) -> dict[str, Any]:
             icnn = find(rows, mode, "hpipm", n, value=value, design="icnn")
             mlp = find(rows, mode, "hpipm", n, value=value)
             before = find(rows, mode, "hpipm", n, value=value, design="icnn, absolute rates")
+            lagged = find(rows, mode, "hpipm", n, value=value, design="icnn, lagged")
             out[f"{value}_N{n}"] = {
                 "median_ms": icnn["median_ms"],
                 "over_mlp": icnn["median_ms"] / mlp["median_ms"],
                 "over_absolute_rates": icnn["median_ms"] / before["median_ms"],
                 "tracking_rms": icnn["tracking_rms"],
+                "lagged_over_icnn": lagged["median_ms"] / icnn["median_ms"],
             }
     return out
 

@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_dvmpc import DVMPC, MpcPolicy
 from sb3_dvmpc.evaluation import EpisodeRecord, run_episode
 from sb3_dvmpc.mpc import MpcSettings
+from ugv_envs.prediction import LaggedUGVPredictionModel
 from ugv_envs.rewards import SPARSE_BOX, inside_box
 
 ENV_IDS: dict[str, str] = {"dense": "ugv_envs:UGV/PathTracking-v0", "sparse": "ugv_envs:UGV/PathTrackingSparse-v0"}
@@ -140,6 +141,14 @@ def baseline_policy(mode: str, reward: str = "dense", tau: float = 0.6, **mpc_kw
     :data:`YARDSTICK` settings unless ``mpc_kwargs`` override them (``prediction_model`` replaces the env's)."""
     env = gym.make(ENV_IDS[reward], path="straight", turn_time_constant=tau)
     return DVMPC("MpcPolicy", env, policy_kwargs={"mode": mode, **YARDSTICK, **mpc_kwargs}).policy
+
+
+def oracle_policy(mode: str, reward: str = "dense", tau: float = 0.6, **mpc_kwargs: Any) -> MpcPolicy:
+    """:func:`baseline_policy` with the plant's true turning lag in its model (``LaggedUGVPredictionModel`` at
+    ``tau``): the physical limit that a learned controller's model mismatch keeps it from, the "oracle"."""
+    policy = baseline_policy(mode, reward, tau, prediction_model=LaggedUGVPredictionModel(), **mpc_kwargs)
+    policy.set_model_parameters(np.array([tau]))
+    return policy
 
 
 def episode_scores(results: Sequence[dict], naive: Sequence[dict], expert: Sequence[dict]) -> np.ndarray:

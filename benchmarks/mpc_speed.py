@@ -30,7 +30,9 @@ Baseline: CasADi's ipopt on the same OCP (multiple shooting on the same ``model.
 a cold start from ``MpcSolver.cold_plan``), in its own closed loop of 60 steps; exact Hessian except in dmpc
 (limited-memory: its exact Hessian needs third derivatives of the network).
 
-Run: ``python benchmarks/mpc_speed.py [--quick]``; writes ``benchmarks/results/mpc_speed.json``.
+Run: ``python benchmarks/mpc_speed.py [--quick]``; writes ``benchmarks/results/mpc_speed.json``. ``--designs icnn
+"icnn, lagged" --out benchmarks/results/mpc_speed_lagged.json`` times only those designs' rows (TDMPC and DMPC, both
+value versions, N = 5 and 20), interleaved in one run, and writes their ratios to the first design.
 """
 
 from __future__ import annotations
@@ -524,10 +526,37 @@ def summary_of(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return summary
 
 
+def design_specs(designs: list[str]) -> list[dict[str, Any]]:
+    """The rows of ``--designs``: each design in the value modes, both value versions, at N = 5 and 20."""
+    unknown = sorted(set(designs) - set(DESIGNS))
+    if unknown:
+        raise ValueError(f"unknown design(s) {unknown}; allowed: {sorted(DESIGNS)}")
+    return [{"mode": mode, "qp_solver": "hpipm", "n": n, "iterations": 1, "value": value, "design": design}
+            for mode in VALUE_MODES for value in ("random", "fitted") for n in (5, 20) for design in designs]  # fmt: skip
+
+
+def design_summary(rows: list[dict[str, Any]], designs: list[str]) -> dict[str, Any]:
+    """Each design's median step against the first's, per mode, value version and horizon (same run)."""
+    out: dict[str, Any] = {}
+    for mode in VALUE_MODES:
+        for value in ("random", "fitted"):
+            for n in (5, 20):
+                base = find(rows, mode, "hpipm", n, value=value, design=designs[0])
+                out[f"{mode}/{value}_N{n}"] = {
+                    d: find(rows, mode, "hpipm", n, value=value, design=d)["median_ms"] / base["median_ms"]
+                    for d in designs[1:]
+                } | {"median_ms": base["median_ms"]}
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps and no qpoases at N=40 (a smoke run)")
+    parser.add_argument("--designs", nargs="+", default=None, help="time only these value designs (see DESIGNS)")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON file written")
     args = parser.parse_args()
+    if args.designs:
+        return main_designs(args)
     # The machine is shared: every RTI row runs `rounds` closed loops of `steps` steps, the rounds interleaved over
     # all rows, so that every row sees the same load; its figures pool all its steps. qpOASES and ipopt (slow
     # baselines, 10x or more) run one round.
@@ -550,9 +579,26 @@ def main() -> None:
     info["fitted_value"] = dict(_FIT_STATS)
     info["loadavg_end"] = os.getloadavg()
     print(json.dumps(summary, indent=1))
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps({"machine": info, "rows": rows, "summary": summary}, indent=1))
-    print(f"wrote {RESULTS}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"machine": info, "rows": rows, "summary": summary}, indent=1))
+    print(f"wrote {args.out}")
+
+
+def main_designs(args: argparse.Namespace) -> None:
+    """``--designs``: their rows alone, interleaved over 3 rounds, and their ratios to the first design."""
+    rounds, steps = (1, 60) if args.quick else (3, 100)
+    info = {"platform": platform.platform(), "cpu_count": os.cpu_count(), "loadavg_start": os.getloadavg(),
+            "casadi": ca.__version__}  # fmt: skip
+    print(HEADER)
+    rows = run_rows(design_specs(args.designs), rounds, steps)
+    for row in rows:
+        print(format_row(row), flush=True)
+    summary = design_summary(rows, args.designs)
+    info["loadavg_end"] = os.getloadavg()
+    print(json.dumps(summary, indent=1))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"machine": info, "designs": args.designs, "rows": rows, "summary": summary}, indent=1))
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

@@ -12,6 +12,10 @@ import pandas as pd
 import pytest
 from stable_baselines3.common.logger import configure
 
+from cartpole_envs.model import CartPoleParams, nominal_step
+from cartpole_envs.model import plant_step as cartpole_plant_step
+from cartpole_envs.prediction import CartPolePredictionModel, LaggedCartPolePredictionModel
+from cartpole_envs.swingup_env import CartPoleSwingUpEnv
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.gate import ActorGate
 from sb3_dvmpc.identification import ParameterIdentifier
@@ -22,6 +26,7 @@ from ugv_envs.prediction import LaggedUGVPredictionModel, UGVPredictionModel
 from ugv_envs.tracking_env import UGVPathTrackingEnv
 
 P = UnicycleParams()
+CARTPOLE = CartPoleParams()
 
 
 def transitions(tau: float, steps: int = 400, seed: int = 0, path: str = "random") -> tuple[np.ndarray, ...]:
@@ -264,3 +269,58 @@ def test_the_gate_measures_its_incumbent_again_under_new_model_parameters() -> N
     gate.decide(model.policy, 2)
     assert gate.env_steps - before == after_first  # incumbent and candidate, with the new lag
     np.testing.assert_array_equal(gate.evaluator.model_parameters.numpy(), [1.0])
+
+
+# ---- the cart-pole's actuator lag ---------------------------------------------------------------------------------
+
+
+def cartpole_transitions(tau: float, steps: int = 300) -> tuple[np.ndarray, ...]:
+    env = CartPoleSwingUpEnv(force_time_constant=tau)
+    rng = np.random.default_rng(0)
+    rows, action = [], np.zeros(1)
+    obs, _ = env.reset(seed=0)
+    for _ in range(steps):
+        action = np.clip(action + rng.normal(0.0, 0.3, 1), -1.0, 1.0)
+        nxt, _, terminated, truncated, _ = env.step(action)
+        rows.append((obs, action.copy(), nxt))
+        obs = env.reset()[0] if terminated or truncated else nxt
+    return tuple(np.array(col, dtype=float) for col in zip(*rows, strict=True))
+
+
+def test_the_cartpole_lag_model_is_nominal_at_zero_and_the_plant_at_tau() -> None:
+    model = LaggedCartPolePredictionModel()
+    check_prediction_model(model)
+    step = model.parametric_dynamics()
+    x, u = np.array([0.1, 0.2, 2.5, -1.0, 3.0]), np.array([-4.0])  # the actuator at 3 N, commanded to -4 N
+    at_zero = np.asarray(step(x, u, 0.0)).ravel()
+    np.testing.assert_allclose(at_zero[:4], nominal_step(x[:4], u, CARTPOLE), rtol=0, atol=1e-15)
+    assert at_zero[4] == 0.0  # unused at tau = 0: held at 0, decoupled
+    z_next, force = cartpole_plant_step(x[:4], 3.0, -4.0, CARTPOLE, 0.1)
+    lagged = np.asarray(step(x, u, 0.1)).ravel()
+    np.testing.assert_allclose(lagged[:4], z_next, atol=1e-5)  # RK4 at the stages against the plant's sub-steps
+    assert lagged[4] == pytest.approx(force, abs=1e-12)
+
+
+@pytest.mark.parametrize("tau", [0.1, 0.2])
+def test_the_cartpole_lag_is_identified(tau: float) -> None:
+    ident = ParameterIdentifier(LaggedCartPolePredictionModel())
+    batch, p = cartpole_transitions(tau), np.array([0.0])
+    for _ in range(4):
+        p = ident.fit(*batch, p).params
+    assert p[0] == pytest.approx(tau, rel=1e-3)
+
+
+def test_at_the_prior_the_lagged_cartpole_mpc_plans_as_the_nominal_one() -> None:
+    actions = {}
+    for name, model in (("nominal", CartPolePredictionModel()), ("lagged", LaggedCartPolePredictionModel())):
+        solver = MpcSolver(model, MpcSettings(mode="naive", horizon=20))
+        env = CartPoleSwingUpEnv(force_time_constant=0.2)
+        obs, _ = env.reset(seed=0)
+        out = []
+        for k in range(40):
+            out.append(solver.step(obs, episode_start=k == 0).action)
+            obs = env.step(out[-1])[0]
+        actions[name] = np.array(out)
+    np.testing.assert_allclose(actions["lagged"], actions["nominal"], rtol=0, atol=1e-9)
+    env = gym.make("cartpole_envs:CartPole/SwingUp-v0", model_force_lag=True)
+    assert isinstance(env.unwrapped.prediction_model(), LaggedCartPolePredictionModel)

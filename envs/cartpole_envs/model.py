@@ -10,6 +10,9 @@ This is the single source of truth for the robot model, shared by the env and it
 * :func:`plant_step` is the simulated robot. Its actuator force follows the command through a first-order lag
   ``dF/dt = (F_cmd - F) / tau`` (the model mismatch, ``tau = force_time_constant``), solved exactly; the
   cart-pole is integrated with that force by RK4 on finer sub-steps. With ``tau = 0`` it *is* :func:`nominal_step`.
+* :func:`lagged_step` is the MPC's model of the lagged plant, with ``tau`` an input (identified online,
+  ``cartpole_envs.prediction``): :func:`nominal_step` with the lag's force at RK4's stage times; at ``tau = 0`` it is
+  :func:`nominal_step`.
 
 The model's maps (:func:`cartpole_ode`, :func:`energy`, :func:`nominal_step`) take numpy arrays or CasADi symbols
 (``SX``/``MX``/``DM``) and return the same kind; the plant (:func:`plant_step`, :func:`lagged_force`) runs on numpy
@@ -173,12 +176,33 @@ def nominal_step(x: Any, force: Any, params: CartPoleParams) -> Any:
     return x
 
 
-def lagged_force(force: float, force_cmd: float, tau: float, t: float) -> float:
+def lagged_force(force: Any, force_cmd: Any, tau: Any, t: Any) -> Any:
     """The actuator's force ``t`` seconds after the command ``force_cmd`` replaced its target, starting from ``force``:
-    the exact solution ``F_cmd + (F - F_cmd) exp(-t / tau)`` of the lag (``F_cmd`` at once if ``tau = 0``)."""
+    the exact solution ``F_cmd + (F - F_cmd) exp(-t / tau)`` of the lag (``F_cmd`` at once if ``tau = 0``). Floats,
+    or CasADi expressions (the MPC's lagged model, with ``tau`` a parameter)."""
+    if _is_casadi(force, force_cmd, tau, t):
+        safe = ca.fmax(tau, 1e-12)  # the branch not taken must stay finite for CasADi's if_else
+        return ca.if_else(tau > 0, force_cmd + (force - force_cmd) * ca.exp(-t / safe), force_cmd)
     if tau == 0.0:
         return force_cmd
     return force_cmd + (force - force_cmd) * math.exp(-t / tau)
+
+
+def lagged_step(x: ca.SX, u: ca.SX, tau: ca.SX, params: CartPoleParams) -> ca.SX:
+    """One control period of the cart-pole whose actuator lags its command: the MPC's model of the plant.
+
+    The state is ``[x, x_dot, theta, theta_dot, F]``, ``F`` the actuator's force; the input is the command. The
+    cart-pole is integrated as :func:`nominal_step` does, with the force the lag gives at each RK4 stage's time
+    (:func:`lagged_force`), and ``F`` at the end is the lag's exact value. At ``tau = 0`` the force is the command
+    throughout, so the step equals :func:`nominal_step`, and ``F`` is unused: it is then held at 0, so that the extra
+    state is decoupled from the rest (it changes no plan, and no QP step of the other variables).
+    """
+    force, cmd = x[4], u[0]
+    h = params.dt / params.substeps
+    s = x[:NX]
+    for i in range(params.substeps):
+        s = rk4_step(lambda z, t, t0=i * h: cartpole_ode(z, lagged_force(force, cmd, tau, t0 + t), params), s, h)
+    return ca.vertcat(s, ca.if_else(tau > 0, lagged_force(force, cmd, tau, params.dt), 0.0))
 
 
 LAG_SUBSTEPS: int = 10

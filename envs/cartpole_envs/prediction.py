@@ -41,7 +41,7 @@ import casadi as ca
 import numpy as np
 
 from cartpole_envs import symmetry
-from cartpole_envs.model import NU, NX, CartPoleParams, casadi_discrete_dynamics, casadi_dynamics
+from cartpole_envs.model import NU, NX, CartPoleParams, casadi_discrete_dynamics, casadi_dynamics, lagged_force, lagged_step
 from cartpole_envs.rewards import REWARD_FUNCTIONS, REWARD_TYPES, dense_residuals
 from robot_common.angles import nearest_turns
 
@@ -108,7 +108,8 @@ class CartPolePredictionModel:
         return f"CartPolePredictionModel(params={self.params!r}, reward={self.reward_type!r}, value_energy={energy})"
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, CartPolePredictionModel) and self._key() == other._key()
+        # The lagged model plans in other states (nx): a model of another kind, not an equal one.
+        return isinstance(other, CartPolePredictionModel) and (self.nx, *self._key()) == (other.nx, *other._key())
 
     def __hash__(self) -> int:
         return hash(self._key())
@@ -243,8 +244,11 @@ class CartPolePredictionModel:
         cos), theta_dot]`` and the (empty) references."""
         self._check_horizon(horizon)
         obs = ca.SX.sym("obs", self.obs_dim)
-        x0 = ca.vertcat(obs[0], obs[3], ca.atan2(obs[2], obs[1]), obs[4])
+        x0 = self._initial_state(obs)
         return ca.Function("split_observation", [obs], [x0, ca.SX(0, horizon + 1)], ["obs"], ["x0", "ref"])
+
+    def _initial_state(self, obs: ca.SX) -> ca.SX:
+        return ca.vertcat(obs[0], obs[3], ca.atan2(obs[2], obs[1]), obs[4])
 
     def shift_function(self, n_states: int) -> ca.Function:
         """``Function([x (4, n_states), obs_prev, obs_next], [x (4, n_states)])``, states as columns: a plan in the
@@ -253,7 +257,7 @@ class CartPolePredictionModel:
         The frame is fixed, so only the angles change: all are shifted by the multiple of ``2 pi`` that brings the
         first one nearest to ``obs_next``'s angle ``atan2(sin, cos)`` (``robot_common.angles.nearest_turns``).
         """
-        x = ca.SX.sym("x", NX, n_states)
+        x = ca.SX.sym("x", self.nx, n_states)
         obs_prev, obs_next = ca.SX.sym("obs_prev", self.obs_dim), ca.SX.sym("obs_next", self.obs_dim)
         turns = nearest_turns(x[2, 0], ca.atan2(obs_next[2], obs_next[1]))
         out = ca.vertcat(x[:2, :], x[2, :] - 2 * math.pi * turns, x[3:, :])
@@ -262,6 +266,72 @@ class CartPolePredictionModel:
     def action_function(self) -> ca.Function:
         """``Function([x0 (4,), u0 (1,)], [action (1,)])``: the normalised first planned force ``F_0 / force_max``,
         clipped to [-1, 1]."""
-        x0, u0 = ca.SX.sym("x0", NX), ca.SX.sym("u0", NU)
+        x0, u0 = ca.SX.sym("x0", self.nx), ca.SX.sym("u0", NU)
         action = ca.fmin(ca.fmax(u0 / self.params.force_max, -1.0), 1.0)
         return ca.Function("action_from_plan", [x0, u0], [action], ["x0", "u0"], ["action"])
+
+
+FORCE_LAG: dict[str, Any] = {"name": "force_time_constant", "prior": 0.0, "lower": 0.0, "upper": 1.0, "scale": 0.25}
+"""The actuator lag ``tau`` in seconds as an identifiable parameter (``sb3_dvmpc.mpc.interface.ModelParameter``'s
+fields): its prior 0 is the ideal actuator of the nominal model."""
+
+
+class LaggedCartPolePredictionModel(CartPolePredictionModel):
+    """The cart-pole's prediction model with the actuator lag in it, its time constant identified from the replay.
+
+    The MPC's state gains the actuator's force ``F = obs[5]``: ``x = [x, x_dot, theta, theta_dot, F]``, and the model
+    is :func:`cartpole_envs.model.lagged_step` with ``tau`` the declared parameter :data:`FORCE_LAG`. At the prior
+    ``tau = 0`` the force is unused and every plan equals :class:`CartPolePredictionModel`'s; the shift puts the
+    measured force into the shifted plan's first state, so that the warm start's check compares what the nominal
+    model predicts. :func:`identification_residual` predicts the next measured force from the measured one and the
+    action's command by the lag's exact solution (:func:`~cartpole_envs.model.lagged_force`); a transition in which the
+    force neither moves nor is commanded to (the command equal to the force) does not excite the lag. The value input,
+    the reward and Expert's error read the first four states. The continuous ``dynamics`` is not given.
+
+    :param params: the robot's physical parameters (the env's)
+    :param reward: ``"dense"`` or ``"sparse"``
+    :param value_energy: the pole's energy error in the value input (see :class:`CartPolePredictionModel`)
+    """
+
+    nx: int = NX + 1
+    model_parameters: tuple[dict[str, Any], ...] = (FORCE_LAG,)
+    dynamics = None  # no continuous form at tau = 0: the Lie stage refuses this model by name
+
+    def __repr__(self) -> str:
+        return "Lagged" + super().__repr__()
+
+    def parametric_dynamics(self) -> ca.Function:
+        """``Function([x (5), u (1), p (1)], [x_next (5)])``: :func:`~cartpole_envs.model.lagged_step`, ``tau = p[0]``."""
+        x, u, p = ca.SX.sym("x", self.nx), ca.SX.sym("u", NU), ca.SX.sym("p", 1)
+        return ca.Function("F", [x, u, p], [lagged_step(x, u, p[0], self.params)], ["x", "u", "p"], ["x_next"])
+
+    def discrete_dynamics(self) -> ca.Function:
+        """The lagged model at the prior ``tau = 0``, ``Function([x (5), u (1)], [x_next (5)])``."""
+        x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", NU)
+        return ca.Function("F", [x, u], [self.parametric_dynamics()(x, u, FORCE_LAG["prior"])], ["x", "u"], ["x_next"])
+
+    def identification_residual(self) -> ca.Function:
+        """``Function([obs, action (1), next_obs, p (1)], [r (1)])``: the next observation's force less the lag's
+        prediction of it."""
+        obs, nxt = ca.SX.sym("obs", self.obs_dim), ca.SX.sym("next_obs", self.obs_dim)
+        action, p = ca.SX.sym("action", NU), ca.SX.sym("p", 1)
+        cmd = self.params.force_max * ca.fmin(ca.fmax(action[0], -1.0), 1.0)
+        r = nxt[5] - lagged_force(obs[5], cmd, p[0], self.params.dt)
+        return ca.Function("identification_residual", [obs, action, nxt, p], [r], ["obs", "action", "next_obs", "p"], ["r"])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The nominal bounds, and the force within its limit (the lag stays between its start and the command)."""
+        x_lb, x_ub, u_lb, u_ub = super().bounds()
+        f = self.params.force_max
+        return np.append(x_lb, -f), np.append(x_ub, f), u_lb, u_ub
+
+    def _initial_state(self, obs: ca.SX) -> ca.SX:
+        return ca.vertcat(super()._initial_state(obs), obs[5])
+
+    def shift_function(self, n_states: int) -> ca.Function:
+        """The nominal shift, and the shifted plan's first force the next observation's measured one."""
+        x = ca.SX.sym("x", self.nx, n_states)
+        obs_prev, obs_next = ca.SX.sym("obs_prev", self.obs_dim), ca.SX.sym("obs_next", self.obs_dim)
+        out = super().shift_function(n_states)(x, obs_prev, obs_next)
+        out[4, 0] = obs_next[5]
+        return ca.Function("shift_state", [x, obs_prev, obs_next], [out], ["x", "obs_prev", "obs_next"], ["x_shifted"])

@@ -139,6 +139,7 @@ class CartPoleSwingUpEnv(gym.Env):
     | `episode_duration` | `10.0` | `>= dt` s | truncation time |
     | `init_noise` | `0.05` | `[0, 0.5]` | half-width of the start's perturbation |
     | `render_mode` | `None` | `None`, `"rgb_array"` | `(400, 600, 3)` frames of the rail, cart and pole |
+    | `model_force_lag` | `False` | `bool` | `prediction_model()` carries the actuator lag, its `tau` identified online |
 
     Unknown or invalid values raise `ValueError` naming the allowed ones.
 
@@ -165,8 +166,12 @@ class CartPoleSwingUpEnv(gym.Env):
         episode_duration: float = EPISODE_DURATION,
         init_noise: float = 0.05,
         render_mode: str | None = None,
+        model_force_lag: bool = False,
     ) -> None:
         _check_choices(reward, render_mode)
+        if not isinstance(model_force_lag, (bool, np.bool_)):
+            raise ValueError(f"model_force_lag={model_force_lag!r} must be a bool")
+        self.model_force_lag = bool(model_force_lag)
         dt, force_max = _checked_number("dt", dt, 0.0, True), _checked_number("force_max", force_max, 0.0, True)
         self.params = CartPoleParams(dt=dt, force_max=force_max)
         self.tau = _checked_tau(force_time_constant, self.params)
@@ -260,10 +265,12 @@ class CartPoleSwingUpEnv(gym.Env):
 
     # ------------------------------------------------------------------ project API
     def prediction_model(self) -> Any:
-        """The MPC's view of this robot: ``CartPolePredictionModel(params, reward)`` (picklable)."""
-        from cartpole_envs.prediction import CartPolePredictionModel
+        """The MPC's view of this robot: ``CartPolePredictionModel(params, reward)``, or its lagged form with
+        ``model_force_lag`` (picklable)."""
+        from cartpole_envs.prediction import CartPolePredictionModel, LaggedCartPolePredictionModel
 
-        return CartPolePredictionModel(params=self.params, reward=self.reward_type)
+        cls = LaggedCartPolePredictionModel if self.model_force_lag else CartPolePredictionModel
+        return cls(params=self.params, reward=self.reward_type)
 
     @property
     def plant_state(self) -> np.ndarray:

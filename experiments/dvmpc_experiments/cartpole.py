@@ -288,6 +288,9 @@ def finish_run(sig: dict, seed: int, model: Any, curve: CurveCallback, wall: flo
     if policy is not None:
         result["value_surface"] = {"untrained": untrained, "final": value_surface(policy)}
         result["train_mpc_failures"] = int(policy.solver.n_failures)
+        if policy.model_parameters.numel():  # the identified model parameters, and how the fits ended
+            result["model_parameters"] = policy.model_parameters.cpu().numpy().tolist()
+            result["identification_counts"] = dict(model.identification_counts)
     gate = getattr(model, "gate", None)
     if gate is not None:  # the gated actor's decisions, and the env steps its evaluations took
         result["gate"] = {"env_steps": gate.env_steps, "decisions": [vars(d) for d in gate.history]}

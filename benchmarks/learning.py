@@ -173,6 +173,7 @@ def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
         "train_failures": int(model.policy.solver.n_failures),
         "gate": None if model.gate is None else {  # the gated actor's decisions and its evaluations' env steps
             "env_steps": model.gate.env_steps, "decisions": [vars(d) for d in model.gate.history]},
+        "model_parameters": model.policy.model_parameters.cpu().numpy().tolist(),  # the identified ones, if any
         "curve": curve.points,
         "evals": evals,
         "untrained": untrained,

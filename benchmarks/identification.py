@@ -115,8 +115,8 @@ def main(argv: list[str] | None = None) -> None:
         ident = ", ".join(f"{x:.3f}" for x in s["identified_per_seed"])
         print(f"{tau:>9}{ident:>44}{s['relative_error_max']:>10.1%}{str(s['within_from_per_seed']):>36}")
     print(f"   wall {time.perf_counter() - t0:.0f} s with {args.workers} workers (load {os.getloadavg()[0]:.1f})")
-    config = {"taus": args.taus, "seeds": args.seeds, "steps": args.steps,
-              "command": " ".join(["python benchmarks/identification.py", *(argv if argv is not None else sys.argv[1:])])}  # fmt: skip
+    command = " ".join(["python benchmarks/identification.py", *(argv if argv is not None else sys.argv[1:])])
+    config = {"taus": args.taus, "seeds": args.seeds, "steps": args.steps, "command": command}
     data = json.loads(args.out.read_text()) if args.out.exists() else {}
     data[args.tag] = {"config": config, "summary": summary, "runs": runs}
     args.out.parent.mkdir(parents=True, exist_ok=True)

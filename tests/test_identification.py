@@ -324,3 +324,15 @@ def test_at_the_prior_the_lagged_cartpole_mpc_plans_as_the_nominal_one() -> None
     np.testing.assert_allclose(actions["lagged"], actions["nominal"], rtol=0, atol=1e-9)
     env = gym.make("cartpole_envs:CartPole/SwingUp-v0", model_force_lag=True)
     assert isinstance(env.unwrapped.prediction_model(), LaggedCartPolePredictionModel)
+
+
+def test_the_identification_options_reach_the_fit() -> None:
+    model = make_model(tau=1.0, identify_batch_size=64, identify_kwargs={"max_step": 0.05})
+    assert model.identifier.max_step == 0.05
+    model.learn(150)  # one update, at 100 steps
+    assert float(model.policy.model_parameters[0]) == pytest.approx(0.05)  # capped at 0.05 s, not the default 0.2
+    obs, actions, next_obs = model.identification_batch(model.identify_batch_size)
+    assert obs.shape == (64, model.policy.prediction_model.obs_dim) and actions.shape == (64, 2)
+    np.testing.assert_array_equal(actions, model.policy.unscale_action(actions))  # the env's actions (a [-1, 1] box)
+    with pytest.raises(ValueError, match="max_step=-1"):
+        make_model(identify_kwargs={"max_step": -1})

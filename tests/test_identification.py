@@ -133,8 +133,9 @@ class _NoResidual(LaggedUGVPredictionModel):
 
 
 class _WrongAtPrior(LaggedUGVPredictionModel):
-    def discrete_dynamics(self) -> ca.Function:
-        return UGVPredictionModel.discrete_dynamics(self)  # 5 states: the wrong size
+    def discrete_dynamics(self) -> ca.Function:  # the lagged model at 0.3 s, not at its prior 0
+        x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", 2)
+        return ca.Function("F", [x, u], [self.parametric_dynamics()(x, u, 0.3)])
 
 
 class _BadParameter(LaggedUGVPredictionModel):
@@ -144,7 +145,7 @@ class _BadParameter(LaggedUGVPredictionModel):
 def test_the_contract_names_what_a_parametric_model_lacks() -> None:
     with pytest.raises(TypeError, match="identification_residual"):
         check_prediction_model(_NoResidual())
-    with pytest.raises(ValueError, match="discrete_dynamics"):
+    with pytest.raises(ValueError, match="at the priors differs from discrete_dynamics"):
         check_prediction_model(_WrongAtPrior())
     with pytest.raises(ValueError, match="prior=3.0.*lower <= prior <= upper"):
         check_prediction_model(_BadParameter())

@@ -29,19 +29,24 @@ P = UnicycleParams()
 CARTPOLE = CartPoleParams()
 
 
-def transitions(tau: float, steps: int = 400, seed: int = 0, path: str = "random") -> tuple[np.ndarray, ...]:
-    """``(obs, action, next_obs)`` of a random walk of the commands (within the acceleration limits but at a reset)."""
-    env = UGVPathTrackingEnv(path=path, turn_time_constant=tau)
+def random_walk(env: gym.Env, steps: int, noise: float, seed: int = 0) -> tuple[np.ndarray, ...]:
+    """``(obs, action, next_obs)`` of a random walk of the normalised action (steps of ``noise``), reset at episode
+    ends."""
     rng = np.random.default_rng(seed)
     rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     obs, _ = env.reset(seed=seed)
-    action = np.zeros(2)
+    action = np.zeros(env.action_space.shape)
     for _ in range(steps):
-        action = np.clip(action + rng.normal(0.0, 0.1, 2), -1.0, 1.0)
+        action = np.clip(action + rng.normal(0.0, noise, action.shape), -1.0, 1.0)
         nxt, _, terminated, truncated, _ = env.step(action)
         rows.append((obs, action.copy(), nxt))
         obs = env.reset()[0] if terminated or truncated else nxt
     return tuple(np.array(col, dtype=float) for col in zip(*rows, strict=True))
+
+
+def transitions(tau: float, steps: int = 400) -> tuple[np.ndarray, ...]:
+    """The UGV's random walk of the commands (within the acceleration limits, but at a reset)."""
+    return random_walk(UGVPathTrackingEnv(path="random", turn_time_constant=tau), steps, 0.1)
 
 
 # ---- the lagged model -------------------------------------------------------------------------------------------
@@ -276,16 +281,7 @@ def test_the_gate_measures_its_incumbent_again_under_new_model_parameters() -> N
 
 
 def cartpole_transitions(tau: float, steps: int = 300) -> tuple[np.ndarray, ...]:
-    env = CartPoleSwingUpEnv(force_time_constant=tau)
-    rng = np.random.default_rng(0)
-    rows, action = [], np.zeros(1)
-    obs, _ = env.reset(seed=0)
-    for _ in range(steps):
-        action = np.clip(action + rng.normal(0.0, 0.3, 1), -1.0, 1.0)
-        nxt, _, terminated, truncated, _ = env.step(action)
-        rows.append((obs, action.copy(), nxt))
-        obs = env.reset()[0] if terminated or truncated else nxt
-    return tuple(np.array(col, dtype=float) for col in zip(*rows, strict=True))
+    return random_walk(CartPoleSwingUpEnv(force_time_constant=tau), steps, 0.3)
 
 
 def test_the_cartpole_lag_model_is_nominal_at_zero_and_the_plant_at_tau() -> None:

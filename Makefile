@@ -13,7 +13,7 @@ $(PY):
 # torch is pinned here, not in pyproject: that CPU wheel is on the machine, and an unpinned torch pulls a CUDA build.
 $(STAMP): pyproject.toml | $(PY)
 	$(PY) -m pip install torch==2.13.0
-	$(PY) -m pip install -e ".[zoo,plots,dev,dmc]"
+	$(PY) -m pip install -e ".[zoo,plots,dev,dmc,cluster]"
 	touch $(STAMP)
 
 install: $(STAMP)

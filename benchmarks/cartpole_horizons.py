@@ -31,14 +31,13 @@ import json
 import os
 import sys
 import tempfile
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch as th
 
-from dvmpc_experiments import cartpole
+from dvmpc_experiments import cartpole, scheduler
 from dvmpc_experiments.report import jsonable, table
 from dvmpc_experiments.sample_efficiency import worst_drop
 
@@ -205,7 +204,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--horizons", type=int, nargs="+", default=list(HORIZONS))
     parser.add_argument("--runs", type=Path, default=RUNS, help="the cart-pole experiment's --out folder")
     parser.add_argument("--train", action="store_true", help="train the learning runs that are not stored yet")
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    scheduler.add_arguments(parser)
     parser.add_argument("--out", type=Path, default=RESULTS / "cartpole_horizons.json")
     args = parser.parse_args(argv)
     names = {f"{r}, N = {n}{'' if g else ', ungated'}": learner(r, n, g) for r in BASES for n in args.horizons for g in (1, 0)}
@@ -216,9 +215,9 @@ def main(argv: list[str] | None = None) -> None:
     command += f" --out {runs_arg}"
     print(f"learning runs: {command}")
     if args.train:
-        cartpole.experiment(args.runs, workers=args.workers, learners=list(BASES.values()), variants=variants)
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        untrained = dict(zip(map(str, args.horizons), pool.map(untrained_row, args.horizons), strict=True))
+        cartpole.experiment(args.runs, scheduler=scheduler.from_args(args), learners=list(BASES.values()), variants=variants)
+    with scheduler.from_args(args) as pool:
+        untrained = dict(zip(map(str, args.horizons), pool.map(untrained_row, [(n,) for n in args.horizons]), strict=True))
     runs_dir = args.runs / cartpole.NAME / "runs"
     invocation = "python benchmarks/cartpole_horizons.py " + " ".join(argv if argv is not None else sys.argv[1:])
     result = {"horizons": args.horizons, "untrained": untrained,

@@ -27,11 +27,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +38,7 @@ import numpy as np
 import torch as th
 
 from dmc_envs.prediction import DMCCartPolePredictionModel
-from dvmpc_experiments import plotting
+from dvmpc_experiments import plotting, scheduler
 from dvmpc_experiments.cartpole import config_entry, entry_hyperparams, eval_agent, package_defaults, stored, write_json
 from dvmpc_experiments.report import jsonable, table
 from sb3_dvmpc.evaluation import CurveCallback, run_episode
@@ -94,10 +92,10 @@ def untrained_cell(job: tuple[str, int]) -> dict[str, list[float]]:
     return out
 
 
-def untrained(tasks: list[str], workers: int) -> dict[str, dict[str, dict[str, list[float]]]]:
+def untrained(tasks: list[str], pool: scheduler.Scheduler) -> dict[str, dict[str, dict[str, list[float]]]]:
     jobs = [(task, n) for task in tasks for n in HORIZONS]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        cells = list(pool.map(untrained_cell, jobs))
+    with pool:
+        cells = pool.map(untrained_cell, [(job,) for job in jobs])
     out: dict[str, dict[str, Any]] = {task: {} for task in tasks}
     for (task, n), cell in zip(jobs, cells, strict=True):
         out[task][str(n)] = cell
@@ -169,13 +167,13 @@ def _in_dmc_steps(points: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{**p, "dmc_steps": p["steps"] * ACTION_REPEAT} for p in points]
 
 
-def learning(tasks: list[str], seeds: int, steps: int, every: int, runs: Path, workers: int, no_train: bool,
-             variant: dict[str, Any] | None = None, algo: str = "dvmpc") -> dict:  # fmt: skip
-    """Every (task, seed) of ``algo`` not stored yet on ``workers`` processes, then each task's runs (``no_train``:
+def learning(tasks: list[str], seeds: int, steps: int, every: int, runs: Path, pool: scheduler.Scheduler,
+             no_train: bool, variant: dict[str, Any] | None = None, algo: str = "dvmpc") -> dict:  # fmt: skip
+    """Every (task, seed) of ``algo`` not stored yet on the scheduler, then each task's runs (``no_train``:
     stored only, partial ones included); ``variant`` changes the zoo entries (see :func:`hyperparams`)."""
     runs.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict[int, dict]] = {task: {} for task in tasks}
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with pool:
         futures = {}
         for task in tasks:
             sig = signature(task, steps, every, variant, algo)
@@ -298,7 +296,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--algo", choices=["dvmpc", "sac"], default="dvmpc", help="the learner of the learning part")
     parser.add_argument("--runs", type=Path, default=RESULTS / "dmc_runs", help="folder of the stored learning runs")
     parser.add_argument("--no-train", action="store_true", help="tabulate the stored runs only (partial ones too)")
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    scheduler.add_arguments(parser)
     parser.add_argument("--out", type=Path, default=RESULTS / "dmc_cartpole.json")
     parser.add_argument("--variant", type=json.loads, default=None, metavar="JSON",
                         help='changes to the zoo entries, e.g. '
@@ -306,11 +304,11 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
     if args.part == "untrained":
-        data = untrained(args.tasks, args.workers)
+        data = untrained(args.tasks, scheduler.from_args(args))
     else:
         seeds = args.seeds or (5 if args.algo == "dvmpc" else 3)
-        data = learning(args.tasks, seeds, args.steps, args.every, args.runs, args.workers, args.no_train, args.variant,
-                        args.algo)  # fmt: skip
+        data = learning(args.tasks, seeds, args.steps, args.every, args.runs, scheduler.from_args(args), args.no_train,
+                        args.variant, args.algo)  # fmt: skip
     command = "python benchmarks/dmc_cartpole.py " + " ".join(argv if argv is not None else sys.argv[1:])
     print(write(args.out, "sac" if args.part == "learning" and args.algo == "sac" else args.part, data, command))
     print(f"\n{time.perf_counter() - t0:.0f} s on {args.workers} workers")

@@ -23,7 +23,6 @@ import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +31,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
+from dvmpc_experiments import scheduler
 from dvmpc_experiments.evaluation import ENV_IDS
 from sb3_dvmpc import DVMPC
 
@@ -100,14 +100,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--taus", type=float, nargs="+", default=[0.2, 0.6, 0.8, 1.0], help="the plant's true lags")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--steps", type=int, default=3_000)
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    scheduler.add_arguments(parser)
     parser.add_argument("--tag", default="default")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     jobs = [(tau, seed, args.steps) for tau in args.taus for seed in range(args.seeds)]
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        runs = list(pool.map(run, *zip(*jobs, strict=True)))
+    with scheduler.from_args(args) as pool:
+        runs = pool.map(run, jobs)
     summary = summarise(runs)
     print(f"\n== identification {args.tag}: {args.steps} env steps, {args.seeds} seeds, prior tau = 0")
     print(f"{'true tau':>9}{'identified (per seed)':>44}{'max error':>11}{'within 10% from step (per seed)':>36}")

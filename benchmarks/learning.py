@@ -32,10 +32,8 @@ import argparse
 import ast
 import json
 import math
-import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +42,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.noise import NormalActionNoise
 
+from dvmpc_experiments import scheduler
 from dvmpc_experiments.config import SPARSE_ENVELOPE
 from dvmpc_experiments.evaluation import (
     ENV_IDS,
@@ -319,7 +318,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--eval-paths", nargs="+", default=list(EVAL_PATHS), choices=PATH_NAMES,
                         help="evaluation paths (default: the evaluation set's); 'random' adds paths training never drew")
     parser.add_argument("--curve-every", type=int, default=0, help="curve point every this many steps (0: none)")
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    scheduler.add_arguments(parser)
     parser.add_argument("--tag", default=None, help="name of this run in learning.json (default: the preset)")
     parser.add_argument("--save-dir", default=None, help="save each seed's model here (for benchmarks/diagnose.py)")
     parser.add_argument("--no-untrained", action="store_true", help="skip scoring the untrained value (the control)")
@@ -355,9 +354,9 @@ def main(argv: list[str] | None = None) -> None:
     tag = args.tag or args.preset
 
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+    with scheduler.from_args(args) as pool:
         base_future = pool.submit(baselines, cfg)
-        runs = list(pool.map(train_and_evaluate, [cfg] * args.seeds, range(args.seeds)))
+        runs = pool.map(train_and_evaluate, [(cfg, seed) for seed in range(args.seeds)])
         base = base_future.result()
     total = time.perf_counter() - t0
     summary = summarise(cfg, runs, base)

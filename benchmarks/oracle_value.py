@@ -29,7 +29,6 @@ import math
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +36,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
+from dvmpc_experiments import scheduler
 from dvmpc_experiments.evaluation import ENV_IDS, baseline_policy, episode_scores, eval_episodes, evaluate
 from sb3_dvmpc import DVMPC, MpcPolicy
 from sb3_dvmpc.evaluation import run_episode
@@ -223,7 +223,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cut", type=float, default=0.05, help="drop states whose cut-off remainder weighs more")
     parser.add_argument("--tau", type=float, default=0.6)
     parser.add_argument("--n-spread", type=int, default=2)
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    scheduler.add_arguments(parser)
     parser.add_argument("--tag", default="default")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
@@ -241,9 +241,9 @@ def main(argv: list[str] | None = None) -> None:
     if 20 not in cfg["horizons"]:
         cfg["horizons"] = [*cfg["horizons"], 20]  # the default Naive and Expert of the score
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+    with scheduler.from_args(args) as pool:
         base_future = pool.submit(baselines, cfg)
-        runs = list(pool.map(run_seed, [cfg] * args.seeds, range(args.seeds)))
+        runs = pool.map(run_seed, [(cfg, seed) for seed in range(args.seeds)])
         base = base_future.result()
     summary = summarise(cfg, runs, base)
     print_table(cfg, summary)

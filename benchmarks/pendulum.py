@@ -22,7 +22,6 @@ import json
 import os
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +31,7 @@ import torch as th
 import yaml
 from stable_baselines3.common.evaluation import evaluate_policy
 
+from dvmpc_experiments import scheduler
 from dvmpc_experiments.report import jsonable, table
 from dvmpc_experiments.sample_efficiency import worst_drop
 from sb3_dvmpc import DVMPC
@@ -160,11 +160,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sac-seeds", type=int, default=3)
     parser.add_argument("--steps", type=int, default=3000, help="DVMPC env steps (the README's 3,000)")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    scheduler.add_arguments(parser)
     parser.add_argument("--out", type=Path, default=RESULTS / "pendulum.json")
     args = parser.parse_args(argv)
     t0, load = time.perf_counter(), os.getloadavg()[0]
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+    with scheduler.from_args(args) as pool:
         jobs = [pool.submit(run_sac, seed, 2000) for seed in range(args.sac_seeds)]
         jobs += [pool.submit(run_dvmpc, v, seed, args.steps) for v in args.variants for seed in range(args.seeds)]
         runs = [job.result() for job in jobs]

@@ -104,15 +104,23 @@ def test_schedule_seconds_by_hand() -> None:
 
 def _quick(args: list[str], out: Path) -> subprocess.CompletedProcess[str]:
     proc = subprocess.run(
-        [sys.executable, "-m", "dvmpc_experiments", *args, "--quick", "--out", str(out)],
+        [sys.executable, "-m", "dvmpc_experiments", *args, "--quick", "--out", str(out), "--workers", "2"],
         capture_output=True, text=True, timeout=600, env={**os.environ, "MPLBACKEND": "Agg"},
     )  # fmt: skip
     assert proc.returncode == 0, f"{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
     return proc
 
 
-def test_the_quick_reproduction_writes_every_experiment(tmp_path: Path) -> None:
-    _quick(["all"], tmp_path)
+@pytest.fixture(scope="module")
+def quick_all(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``all --quick`` on the local backend, shared by the tests of its files and of the Ray backend."""
+    out = tmp_path_factory.mktemp("quick_local")
+    _quick(["all"], out)
+    return out
+
+
+def test_the_quick_reproduction_writes_every_experiment(quick_all: Path, tmp_path: Path) -> None:
+    tmp_path = quick_all
     for name in EXPERIMENTS:
         folder = tmp_path / name
         assert (folder / f"{name}.json").is_file() and (folder / f"{name}.md").is_file(), name
@@ -146,3 +154,29 @@ def test_the_quick_reproduction_writes_every_experiment(tmp_path: Path) -> None:
     stored = {p: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*.json")}
     _quick(["training"], tmp_path)
     assert {p: p.stat().st_mtime_ns for p in stored} == stored
+
+
+def _results(out: Path) -> dict[str, object]:
+    """Every JSON file of a reproduction, without what the scheduler may change: the measured seconds, and the output
+    folder's own path (in the runs' TensorBoard folders)."""
+
+    def timing(key: str) -> bool:
+        return key.endswith("_s") or "_s_to_" in key or "wall" in key or key in ("tensorboard_log", "training runs")
+
+    def strip(x: object) -> object:
+        if isinstance(x, dict):
+            return {k: strip(v) for k, v in x.items() if not timing(k)}
+        if isinstance(x, list):
+            return [strip(v) for v in x]
+        return x.replace(str(out), "<out>") if isinstance(x, str) else x
+
+    return {str(p.relative_to(out)): strip(json.loads(p.read_text())) for p in sorted(out.rglob("*.json"))}
+
+
+def test_the_quick_reproduction_on_ray_equals_the_local_one(quick_all: Path, tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    _quick(["all", "--backend", "ray"], tmp_path)
+    local, ray = _results(quick_all), _results(tmp_path)
+    assert len(local) >= 15 and local.keys() == ray.keys()  # every run record, every experiment, the summary
+    for name in local:
+        assert ray[name] == local[name], name

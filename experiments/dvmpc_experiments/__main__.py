@@ -13,7 +13,9 @@ Experiments (each writes ``DIR/<experiment>/<experiment>.json``, its PNGs and ``
   steps, :mod:`dvmpc_experiments.cartpole` (its runs are its own, in ``DIR/cartpole/runs/``);
 * ``all``: every one of them, then ``DIR/summary.md``, ``summary.json`` and ``summary.png``.
 
-The training runs they need come first, one process per seed on ``--workers`` cores, and are stored in ``DIR/runs/``
+The training runs they need come first, the UGV's and the cart-pole's in one batch, longest first, one process per seed
+on ``--workers`` cores (``--backend ray``: as Ray tasks, on a local Ray or with ``--address`` on a cluster;
+:mod:`dvmpc_experiments.scheduler`), and are stored in ``DIR/runs/`` (the cart-pole's in ``DIR/cartpole/runs/``)
 (reused by the next command with the same settings, so that an interrupted reproduction resumes). ``--quick`` runs
 the same protocol at a tiny budget (one seed, a few hundred steps, 5 s episodes), a smoke test of the whole pipeline.
 """
@@ -28,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from dvmpc_experiments import cartpole, mismatch, paths, plotting, sample_efficiency, training
+from dvmpc_experiments import cartpole, mismatch, paths, plotting, sample_efficiency, scheduler, training
 from dvmpc_experiments.config import Config, make_config
 from dvmpc_experiments.report import jsonable, table
 from dvmpc_experiments.runs import schedule_seconds, train_runs
@@ -101,16 +103,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, default=None, help="seeds of every run (default: 5 DVMPC, 3 model-free)")
     parser.add_argument("--quick", action="store_true", help="a tiny budget: one seed, a few hundred steps")
     parser.add_argument("--out", type=Path, default=Path("experiments_out"), help="output folder")
-    parser.add_argument("--workers", type=int, default=None, help="processes (default: 2, or the cores if fewer)")
+    scheduler.add_arguments(parser)
     args = parser.parse_args(argv)
-    cfg = make_config(args.quick, args.seeds, args.workers)
+    cfg = make_config(args.quick, args.seeds, args.workers, args.backend, args.address)
     names = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
     args.out.mkdir(parents=True, exist_ok=True)
 
     walls: dict[str, float] = {}
     t0 = time.perf_counter()
     runs = list(dict.fromkeys(run for name in names for run in EXPERIMENTS[name].RUNS))
-    records = train_runs(args.out, cfg, runs)
+    # The cart-pole's runs are its own (stored in its folder), but independent of the UGV's: one batch keeps every
+    # worker busy until the last run, rather than two batches that each end on one long SAC run.
+    others = cartpole.tasks(args.out, cfg) if "cartpole" in names else []
+    records = train_runs(args.out, cfg, runs, others)
     walls["training runs"] = time.perf_counter() - t0
     print(f"training runs {', '.join(runs)}: {walls['training runs']:.0f} s", flush=True)
     results = {}

@@ -35,10 +35,8 @@ import argparse
 import inspect
 import json
 import math
-import os
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +51,10 @@ from dvmpc_experiments import plotting, sample_efficiency
 from dvmpc_experiments.config import Config
 from dvmpc_experiments.hintless import without_goal
 from dvmpc_experiments.report import jsonable, table, write
-from dvmpc_experiments.runs import schedule_seconds
+from dvmpc_experiments.runs import STEP_COST, schedule_seconds
+from dvmpc_experiments.scheduler import Scheduler, Task
+from dvmpc_experiments.scheduler import add_arguments as add_scheduler_arguments
+from dvmpc_experiments.scheduler import from_args as scheduler_from_args
 from sb3_dvmpc import DVMPC, MpcPolicy
 from sb3_dvmpc.evaluation import CurveCallback, mpc_policy, run_episode
 from sb3_dvmpc.zoo import build_model, config_path
@@ -521,19 +522,27 @@ def plot_all(all_runs: dict[str, list[dict[str, Any]]], yard: dict[str, Any] | N
 # ---- main ------------------------------------------------------------------------------------------------------------
 
 
-def run_learners(specs: dict[str, Any], learners: list[str], runs_dir: Path, env_kwargs: dict[str, Any], workers: int,
-                 no_train: bool = False) -> tuple[dict, dict | None]:  # fmt: skip
-    """Every (learner, seed) not stored yet, and the yardsticks, on ``workers`` processes, SAC first (the longest);
-    ``no_train``: only the stored runs, partial ones included."""
+Pending = tuple[dict[str, dict[int, dict]], dict[tuple[str, int], Task], Task | None]
+"""What :func:`pending` returns: the stored results, the missing seeds' tasks, the yardsticks' task."""
+
+
+def yard_signature(env_kwargs: dict[str, Any], eval_seeds: tuple[int, ...]) -> dict[str, Any]:
+    """What the stored yardsticks depend on."""
+    return {"env_kwargs": env_kwargs, "eval_seeds": list(eval_seeds)}
+
+
+def pending(specs: dict[str, Any], learners: list[str], runs_dir: Path, env_kwargs: dict[str, Any],
+            no_train: bool = False) -> Pending:  # fmt: skip
+    """The stored results of every (learner, seed) as ``learner -> seed -> result`` (``no_train``: partial ones too),
+    and the calls that make the missing ones: a :class:`~dvmpc_experiments.scheduler.Task` of :func:`train_seed` per
+    missing seed, costed by its env steps as the UGV's runs are (``runs.STEP_COST``), and of :func:`yardsticks` if
+    they are not stored (``None`` otherwise, and with ``no_train``)."""
     eval_seeds = specs["eval_seeds"]
-    jobs = [(name, seed) for name in sorted(learners, key=lambda n: specs[n]["algo"] != "sac")
-            for seed in range(specs[name]["seeds"])]  # fmt: skip
     results: dict[str, dict[int, dict]] = {name: {} for name in learners}
-    yard = stored(runs_dir / "yardsticks.json", {"env_kwargs": env_kwargs, "eval_seeds": list(eval_seeds)})
-    with ProcessPoolExecutor(max_workers=max(workers, 1)) as pool:
-        futures = {}
-        for name, seed in jobs:
-            sig = signature(name, specs[name], env_kwargs, eval_seeds)
+    tasks: dict[tuple[str, int], Task] = {}
+    for name in learners:
+        sig = signature(name, specs[name], env_kwargs, eval_seeds)
+        for seed in range(specs[name]["seeds"]):
             done = stored(run_file(runs_dir, name, seed), sig)
             if done is None and no_train:
                 done = stored(run_file(runs_dir, name, seed, partial=True), sig)
@@ -541,18 +550,50 @@ def run_learners(specs: dict[str, Any], learners: list[str], runs_dir: Path, env
                 results[name][seed] = done
             elif not no_train:
                 spec = {**specs[name], "eval_seeds": eval_seeds}
-                futures[(name, seed)] = pool.submit(train_seed, name, spec, seed, env_kwargs, str(runs_dir))
-        yard_future = None if (yard is not None or no_train) else pool.submit(
-            yardsticks, env_kwargs, eval_seeds, str(runs_dir))  # fmt: skip
-        for (name, seed), future in futures.items():
-            results[name][seed] = future.result()
-            print(f"  cartpole {name} seed {seed}: final success {results[name][seed]['final']['success']:.0%}", flush=True)
-        if yard_future is not None:
-            yard = yard_future.result()
+                cost = spec["budget"] * STEP_COST[spec["algo"]]
+                tasks[(name, seed)] = Task(cost, train_seed, (name, spec, seed, env_kwargs, str(runs_dir)))
+    yard = stored(runs_dir / "yardsticks.json", yard_signature(env_kwargs, eval_seeds))
+    yard_task = None if (yard is not None or no_train) else Task(0.0, yardsticks, (env_kwargs, eval_seeds, str(runs_dir)))
+    return results, tasks, yard_task
+
+
+def run_learners(specs: dict[str, Any], learners: list[str], runs_dir: Path, env_kwargs: dict[str, Any],
+                 scheduler: Scheduler, no_train: bool = False) -> tuple[dict, dict | None]:  # fmt: skip
+    """Every (learner, seed) not stored yet, and the yardsticks, on the scheduler, the longest first (SAC); ``no_train``:
+    only the stored runs, partial ones included."""
+    results, tasks, yard_task = pending(specs, learners, runs_dir, env_kwargs, no_train)
+    with scheduler as pool:
+        made = pool.run([*tasks.values(), *([yard_task] if yard_task else [])])
+    for (name, seed), result in zip(tasks, made, strict=False):
+        results[name][seed] = result
+        print(f"  cartpole {name} seed {seed}: final success {result['final']['success']:.0%}", flush=True)
+    yard = made[-1] if yard_task else stored(runs_dir / "yardsticks.json", yard_signature(env_kwargs, specs["eval_seeds"]))
     return {name: [r[s] for s in sorted(r)] for name, r in results.items() if r}, yard
 
 
-def experiment(out: Path, quick: bool = False, seeds: int | None = None, workers: int = 2,
+def experiment_specs(quick: bool = False, seeds: int | None = None, learners: list[str] | None = None,
+                     variants: list[str] | None = None) -> tuple[dict[str, Any], list[str]]:
+    """The learners' specs (with ``eval_seeds``) and the learners to run, as :func:`experiment` takes them."""
+    learners = list(DEFAULT_LEARNERS) if learners is None else learners
+    specs: dict[str, Any] = learner_specs(quick)
+    learners = [*learners, *(add_variant(specs, v) for v in variants or [])]
+    for name in specs:
+        specs[name]["seeds"] = seeds or specs[name]["seeds"]
+    specs["eval_seeds"] = EVAL_SEEDS[:2] if quick else EVAL_SEEDS
+    return specs, learners
+
+
+def tasks(out: Path, cfg: Config) -> list[Task]:
+    """The calls :func:`run` would make to train its missing runs and yardsticks (their results are stored, and
+    :func:`run` then reuses them): ``python -m dvmpc_experiments all`` schedules them in one batch with the UGV's."""
+    specs, learners = experiment_specs(cfg.quick, cfg.seeds)
+    runs_dir = out / NAME / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    _, missing, yard_task = pending(specs, learners, runs_dir, {})
+    return [*missing.values(), *([yard_task] if yard_task else [])]
+
+
+def experiment(out: Path, quick: bool = False, seeds: int | None = None, scheduler: Scheduler | None = None,
                learners: list[str] | None = None, env_kwargs: dict[str, Any] | None = None,
                no_train: bool = False, variants: list[str] | None = None) -> dict[str, Any]:  # fmt: skip
     """Train (or reuse) the learners' runs, then write ``OUT/cartpole/cartpole.json``, ``cartpole.md`` and the PNGs.
@@ -560,7 +601,7 @@ def experiment(out: Path, quick: bool = False, seeds: int | None = None, workers
     :param out: the experiments' output folder
     :param quick: a smoke test: one seed, a few hundred steps, 2 evaluation starts
     :param seeds: seeds of every learner (default: 5 DVMPC, 3 SAC)
-    :param workers: training processes
+    :param scheduler: where the runs go (default: :class:`~dvmpc_experiments.scheduler.Scheduler`'s, local processes)
     :param learners: keys of :func:`learner_specs` (default: all but ``sac_sparse``; ``[]`` with ``variants``: only
         those)
     :param env_kwargs: arguments of every training and evaluation env (e.g. ``force_time_constant``)
@@ -568,16 +609,12 @@ def experiment(out: Path, quick: bool = False, seeds: int | None = None, workers
     :param variants: extra learners, ``"NAME:BASE:JSON"`` (see :func:`add_variant`), trained besides ``learners``
     """
     env_kwargs = env_kwargs or {}
-    learners = list(DEFAULT_LEARNERS) if learners is None else learners
-    specs: dict[str, Any] = learner_specs(quick)
-    learners = [*learners, *(add_variant(specs, v) for v in variants or [])]
-    for name in specs:
-        specs[name]["seeds"] = seeds or specs[name]["seeds"]
-    specs["eval_seeds"] = EVAL_SEEDS[:2] if quick else EVAL_SEEDS
+    scheduler = scheduler if scheduler is not None else Scheduler()
+    specs, learners = experiment_specs(quick, seeds, learners, variants)
     folder = out / NAME
     runs_dir = folder / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
-    all_runs, yard = run_learners(specs, learners, runs_dir, env_kwargs, workers, no_train)
+    all_runs, yard = run_learners(specs, learners, runs_dir, env_kwargs, scheduler, no_train)
     expert_return = yard["expert"]["dense_return"] if yard else None
     summaries = {name: summarise(specs[name], runs, expert_return) for name, runs in all_runs.items()}
     ratios = {f"{kind} to {target}": step_ratio(summaries.get(f"sac_{kind}"), summaries.get(dv), target)
@@ -589,7 +626,7 @@ def experiment(out: Path, quick: bool = False, seeds: int | None = None, workers
     run_names = {name: [run_file(runs_dir, name, r["seed"]).relative_to(folder).as_posix() for r in runs]
                  for name, runs in all_runs.items()}  # fmt: skip
     summary = {"config": config, "learners": summaries, "ratios": ratios, "yardsticks": yard, "runs": run_names,
-               "training_runs": run_cost(all_runs, workers)}  # fmt: skip
+               "training_runs": run_cost(all_runs, scheduler.workers)}  # fmt: skip
     write(out, NAME, summary, markdown(summary))
     if all_runs:
         plot_all(all_runs, yard, folder)
@@ -605,8 +642,8 @@ def run_cost(all_runs: dict[str, list[dict[str, Any]]], workers: int) -> dict[st
 
 def run(out: Path, cfg: Config) -> dict[str, Any]:
     """The experiment as ``python -m dvmpc_experiments cartpole`` runs it: the default learners, ``cfg``'s seeds,
-    quick mode and workers."""
-    return experiment(out, cfg.quick, cfg.seeds, cfg.workers)
+    quick mode and scheduler."""
+    return experiment(out, cfg.quick, cfg.seeds, cfg.scheduler())
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -620,13 +657,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, default=None, help="seeds per learner (default: 5 DVMPC, 3 SAC)")
     parser.add_argument("--quick", action="store_true", help="smoke test: 1 seed, a few hundred steps, 2 starts")
     parser.add_argument("--no-train", action="store_true", help="only the stored runs (partial ones included)")
-    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    add_scheduler_arguments(parser)
     parser.add_argument("--env-kwargs", default="{}", help="JSON env arguments, e.g. '{\"force_time_constant\": 0.1}'")
     parser.add_argument("--out", type=Path, default=Path("experiments_out"), help="output folder (OUT/cartpole/ is written)")
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
-    summary = experiment(args.out, args.quick, args.seeds, args.workers, args.learners, json.loads(args.env_kwargs),
-                         args.no_train, args.variant)  # fmt: skip
+    summary = experiment(args.out, args.quick, args.seeds, scheduler_from_args(args), args.learners,
+                         json.loads(args.env_kwargs), args.no_train, args.variant)  # fmt: skip
     print(markdown(summary))
     print(f"\n{time.perf_counter() - t0:.0f} s on {args.workers} workers (stored runs reused)")
 

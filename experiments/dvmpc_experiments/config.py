@@ -9,9 +9,10 @@ seed, a few hundred steps, 5 s episodes and the fixed starts only, so that every
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field, replace
 from typing import Any
+
+from dvmpc_experiments.scheduler import Scheduler
 
 TAUS: tuple[float, ...] = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 """The turning lags of the model-mismatch experiment, in s (the MPC's model always assumes tau = 0)."""
@@ -103,6 +104,11 @@ class Config:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Arguments of every training and evaluation env (quick: 5 s episodes)."""
     workers: int = 2
+    """Processes at once (see :class:`~dvmpc_experiments.scheduler.Scheduler`); not part of any run's key."""
+    backend: str = "local"
+    """Where the runs go, ``"local"`` or ``"ray"``; not part of any run's key (the backend changes no result)."""
+    address: str | None = None
+    """With ``backend="ray"``: the cluster to join; ``None``: a local Ray."""
     seeds: int | None = None
     """``--seeds``, for experiments that keep their own runs (cart-pole); ``None``: each learner's default."""
     taus: tuple[float, ...] = TAUS
@@ -123,16 +129,23 @@ class Config:
             "tau": self.train_tau,
         }
 
+    def scheduler(self) -> Scheduler:
+        """The scheduler of this configuration's backend and workers."""
+        return Scheduler(self.backend, self.workers, self.address)
 
-def make_config(quick: bool = False, seeds: int | None = None, workers: int | None = None) -> Config:
-    """The full protocol, or the quick one; ``seeds`` sets every run's number of seeds."""
-    workers = workers if workers is not None else min(2, os.cpu_count() or 1)
+
+def make_config(quick: bool = False, seeds: int | None = None, workers: int | None = None, backend: str = "local",
+                address: str | None = None) -> Config:  # fmt: skip
+    """The full protocol, or the quick one; ``seeds`` sets every run's number of seeds; ``workers``, ``backend`` and
+    ``address`` are the scheduler's (checked here, before any run)."""
+    sched = Scheduler(backend, workers, address)
+    where = {"workers": sched.workers, "backend": backend, "address": address}
     if not quick:
         runs = full_runs() if seeds is None else full_runs(seeds, seeds)
-        return Config(runs, workers=workers, seeds=seeds)
+        return Config(runs, seeds=seeds, **where)
     runs = {
         name: replace(spec, steps=300, eval_every=150, seeds=seeds or 1,
                       hyperparams=spec.hyperparams + QUICK_HYPERPARAMS.get(name, ()))
         for name, spec in full_runs().items()
     }
-    return Config(runs, quick=True, n_spread=0, env_kwargs={"episode_duration": 5.0}, workers=workers, seeds=seeds)
+    return Config(runs, quick=True, n_spread=0, env_kwargs={"episode_duration": 5.0}, seeds=seeds, **where)

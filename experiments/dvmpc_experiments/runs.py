@@ -13,7 +13,6 @@ import json
 import pickle
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -28,6 +27,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
 from dvmpc_experiments.config import CONTROLLERS, Config, RunSpec
 from dvmpc_experiments.evaluation import ENV_IDS, EnvWrapper, baseline_policy, eval_episodes, evaluate
+from dvmpc_experiments.scheduler import Task
 from sb3_dvmpc import DVMPC, zoo
 from sb3_dvmpc.evaluation import CurveCallback
 
@@ -221,20 +221,25 @@ def schedule_seconds(records: dict[str, list[dict[str, Any]]], workers: int) -> 
 
 
 def parallel(cfg: Config, fn: Callable[..., Any], tasks: Sequence[tuple[Any, ...]]) -> list[Any]:
-    """``[fn(*task) for task in tasks]`` on ``cfg.workers`` processes (one task, e.g. one seed, per process at a time),
-    in the order of the tasks."""
-    if cfg.workers <= 1 or len(tasks) <= 1:
-        return [fn(*task) for task in tasks]
-    with ProcessPoolExecutor(max_workers=cfg.workers) as pool:
-        futures = [pool.submit(fn, *task) for task in tasks]
-        return [f.result() for f in futures]
+    """``[fn(*task) for task in tasks]`` on the configuration's scheduler (one task, e.g. one seed, per process at a
+    time), in the order of the tasks."""
+    with cfg.scheduler() as pool:
+        return pool.map(fn, tasks)
 
 
-def train_runs(out: Path, cfg: Config, runs: Sequence[str]) -> dict[str, list[dict[str, Any]]]:
-    """Every seed of every run (the longest first, so that the cores stay busy), as ``run -> [record per seed]``."""
-    tasks = [(out, cfg, run, seed) for run in runs for seed in range(cfg.runs[run].seeds)]
-    tasks.sort(key=lambda t: -cfg.runs[t[2]].steps * STEP_COST[cfg.runs[t[2]].algo])
-    records = parallel(cfg, train_run, tasks)
+def run_tasks(out: Path, cfg: Config, runs: Sequence[str]) -> list[Task]:
+    """Every seed of every run, each a :class:`~dvmpc_experiments.scheduler.Task` of :func:`train_run` costed by its
+    env steps (:data:`STEP_COST`)."""
+    return [Task(cfg.runs[run].steps * STEP_COST[cfg.runs[run].algo], train_run, (out, cfg, run, seed))
+            for run in runs for seed in range(cfg.runs[run].seeds)]  # fmt: skip
+
+
+def train_runs(out: Path, cfg: Config, runs: Sequence[str], others: Sequence[Task] = ()) -> dict[str, list[dict[str, Any]]]:
+    """Every seed of every run, as ``run -> [record per seed]``; ``others`` (e.g. another experiment's runs, which
+    store their own results) join the same batch, all of it longest first so that the workers stay busy to the end."""
+    tasks = run_tasks(out, cfg, runs)
+    with cfg.scheduler() as pool:
+        records = pool.run([*tasks, *others])[: len(tasks)]
     out_records: dict[str, list[dict[str, Any]]] = {run: [] for run in runs}
     for record in sorted(records, key=lambda r: (r["run"], r["seed"])):
         out_records[record["run"]].append(record)

@@ -94,6 +94,19 @@ def test_model_free_baselines_are_built_by_rl_zoo_from_the_zoo_configs(tmp_path:
     assert dict(saved)["n_steps"] == 64 and dict(saved)["policy"] == "MlpPolicy"
 
 
+def test_the_oracle_plans_with_each_taus_lag_and_the_runs_keys_keep_their_env() -> None:
+    from dvmpc_experiments.runs import agent_of
+
+    for tau in (0.0, 0.8):
+        policy = agent_of("Naive oracle", tau=tau).predictor
+        assert policy.mode == "naive" and policy.model_parameters.tolist() == [tau]
+    assert agent_of("Naive", tau=0.8).predictor.model_parameters.numel() == 0  # the nominal model: no lag to know
+    cfg = make_config()
+    assert "model_turn_lag" not in cfg.key("dvmpc")["env_kwargs"]  # the stored runs' keys are unchanged
+    assert cfg.key("dvmpc_ident")["env_kwargs"] == {"model_turn_lag": True}
+    assert cfg.runs["dvmpc_ident"].curve == ("TDMPC identified", "DMPC identified")
+
+
 def test_schedule_seconds_by_hand() -> None:
     # Process seconds 5 + 1, 4 + 0, 3 + 0, 3 + 0: longest first on two workers, 6 | 4 + 3 | + 3 -> 6 + 3 = 9 and 7.
     runs = {"a": [{"train_s": 5.0, "eval_s": 1.0}, {"train_s": 4.0, "eval_s": 0.0}],
@@ -128,13 +141,17 @@ def test_the_quick_reproduction_writes_every_experiment(quick_all: Path, tmp_pat
     assert {"summary.md", "summary.json", "summary.png"} <= {p.name for p in tmp_path.iterdir()}
 
     mismatch = json.loads((tmp_path / "mismatch" / "mismatch.json").read_text())
-    assert set(mismatch["controllers"]) == {"Naive", "Expert", "TDMPC", "DMPC", "sparse DMPC", "SAC"}
+    assert set(mismatch["controllers"]) == {"Naive", "Expert", "Naive oracle", "Expert oracle", "TDMPC", "DMPC",
+                                             "TDMPC identified", "DMPC identified", "sparse DMPC", "SAC"}  # fmt: skip
     for name, c in mismatch["controllers"].items():
         assert list(c["per_tau"]) == [str(t) for t in TAUS], name
         assert all(math.isfinite(x) for row in c["per_tau"].values() for x in row["score"] + row["return"]), name
-    for tau in map(str, TAUS):  # the yardsticks score 0 and 1 by construction
+    for tau in map(str, TAUS):  # the yardsticks score 0 and 1 by construction, the oracle costs 1 of itself
         assert mismatch["controllers"]["Naive"]["per_tau"][tau]["score"] == [0.0]
         assert mismatch["controllers"]["Expert"]["per_tau"][tau]["score"] == [1.0]
+        assert mismatch["controllers"]["Naive oracle"]["per_tau"][tau]["oracle_cost_ratio"] == [1.0]
+    ident = json.loads((tmp_path / "runs" / "dvmpc_ident_seed0.json").read_text())
+    assert ident["key"]["env_kwargs"]["model_turn_lag"] is True
 
     paths = json.loads((tmp_path / "paths" / "paths.json").read_text())
     best = max(paths["model_free_final_returns"], key=paths["model_free_final_returns"].get)

@@ -39,6 +39,8 @@ class RunSpec:
     hyperparams: tuple[tuple[str, Any], ...] = ()
     """Overrides of the recipe's hyperparameters (the sparse run's envelope; the quick runs' smaller warm-ups and
     rollouts)."""
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
+    """Arguments of this run's training env besides the configuration's (the identified run's ``model_turn_lag``)."""
 
 
 @dataclass(frozen=True)
@@ -47,20 +49,29 @@ class Controller:
 
     run: str | None = None
     mode: str | None = None
+    oracle: bool = False
+    """A yardstick with the plant's true turning lag in its model at every evaluation tau (the physical limit that a
+    controller's model mismatch keeps it from; :func:`~dvmpc_experiments.evaluation.oracle_policy`)."""
 
 
 CONTROLLERS: dict[str, Controller] = {
     "Naive": Controller(mode="naive"),
     "Expert": Controller(mode="expert"),
+    "Naive oracle": Controller(mode="naive", oracle=True),
+    "Expert oracle": Controller(mode="expert", oracle=True),
     "TDMPC": Controller("dvmpc", "tdmpc"),
     "DMPC": Controller("dvmpc", "dmpc"),
+    "TDMPC identified": Controller("dvmpc_ident", "tdmpc"),
+    "DMPC identified": Controller("dvmpc_ident", "dmpc"),
     "sparse DMPC": Controller("dvmpc_sparse", "dmpc"),
     "SAC": Controller("sac"),
     "TD3": Controller("td3"),
     "PPO": Controller("ppo"),
 }
 """Every controller of the experiments. TDMPC and DMPC are the dense run's value in the paper's two actors (trained
-with TDMPC roll-outs); sparse DMPC is the value trained on the sparse reward with DMPC roll-outs."""
+with TDMPC roll-outs); sparse DMPC is the value trained on the sparse reward with DMPC roll-outs; the identified ones
+are the dense run's with the turning lag in the MPC's model, its time constant identified online (``model_turn_lag``).
+The oracles are Naive and Expert with the plant's true lag in their model."""
 
 
 SPARSE_ENVELOPE = 1.0
@@ -78,6 +89,8 @@ def full_runs(dvmpc_seeds: int = 5, model_free_seeds: int = 3) -> dict[str, RunS
         "dvmpc": RunSpec("dvmpc", "dvmpc", "dense", 10_000, 1_000, dvmpc_seeds, ("TDMPC", "DMPC")),
         "dvmpc_sparse": RunSpec("dvmpc_sparse", "dvmpc", "sparse", 20_000, 1_000, dvmpc_seeds, ("sparse DMPC",),
                                 SPARSE_HYPERPARAMS),
+        "dvmpc_ident": RunSpec("dvmpc_ident", "dvmpc", "dense", 10_000, 1_000, dvmpc_seeds,
+                               ("TDMPC identified", "DMPC identified"), env_kwargs=(("model_turn_lag", True),)),
     }
     for algo, steps in model_free.items():
         runs[algo] = RunSpec(algo, algo, "dense", steps, 5_000, model_free_seeds, (algo.upper(),))
@@ -125,7 +138,7 @@ class Config:
             "curve": list(spec.curve),
             "hyperparams": dict(spec.hyperparams),
             "n_spread": self.n_spread,
-            "env_kwargs": self.env_kwargs,
+            "env_kwargs": {**self.env_kwargs, **dict(spec.env_kwargs)},
             "tau": self.train_tau,
         }
 

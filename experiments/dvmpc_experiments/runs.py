@@ -26,7 +26,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
 from dvmpc_experiments.config import CONTROLLERS, Config, RunSpec
-from dvmpc_experiments.evaluation import ENV_IDS, EnvWrapper, baseline_policy, eval_episodes, evaluate
+from dvmpc_experiments.evaluation import ENV_IDS, EnvWrapper, baseline_policy, eval_episodes, evaluate, oracle_policy
 from dvmpc_experiments.scheduler import Task
 from sb3_dvmpc import DVMPC, zoo
 from sb3_dvmpc.evaluation import CurveCallback
@@ -82,9 +82,10 @@ def _statistics(model: BaseAlgorithm) -> bytes | None:
 
 # ------------------------------------------------------------------------------------------------ agents
 @cache
-def yardstick(mode: str, tau: float) -> Any:
-    """Naive or Expert MPC at its defaults (one per process: the policy keeps no state across episodes)."""
-    return baseline_policy(mode, "dense", tau)
+def yardstick(mode: str, tau: float, oracle: bool = False) -> Any:
+    """Naive or Expert MPC at its defaults, with the plant's lag ``tau`` in its model if ``oracle`` (one per process and
+    tau: the policy keeps no state across episodes)."""
+    return oracle_policy(mode, "dense", tau) if oracle else baseline_policy(mode, "dense", tau)
 
 
 def agent_of(name: str, model: Any = None, statistics: bytes | None = None, tau: float = 0.6) -> Agent:
@@ -92,7 +93,7 @@ def agent_of(name: str, model: Any = None, statistics: bytes | None = None, tau:
     value in the controller's MPC mode (a copy, so that training is untouched), or the model-free model itself."""
     controller = CONTROLLERS[name]
     if controller.run is None:
-        return Agent(yardstick(controller.mode, tau))
+        return Agent(yardstick(controller.mode, tau, controller.oracle))
     if isinstance(model, DVMPC):
         return Agent(model.policy.clone(controller.mode))
     return Agent(model, normalized_env(statistics) if statistics is not None else None)
@@ -106,11 +107,12 @@ def run_files(out: Path, run: str, seed: int) -> dict[str, Path]:
             "zoo_logs": base.with_name(base.name + "_zoo")}  # fmt: skip
 
 
-def load_agent(out: Path, cfg: Config, name: str, seed: int) -> Agent:
-    """The agent of controller ``name`` from seed ``seed`` of its stored run (a yardstick needs no run)."""
+def load_agent(out: Path, cfg: Config, name: str, seed: int, tau: float | None = None) -> Agent:
+    """The agent of controller ``name`` from seed ``seed`` of its stored run (a yardstick needs no run; an oracle plans
+    with the plant's lag ``tau``, default the training one)."""
     run = CONTROLLERS[name].run
     if run is None:
-        return agent_of(name, tau=cfg.train_tau)
+        return agent_of(name, tau=cfg.train_tau if tau is None else tau)
     files = run_files(out, run, seed)
     algo = cfg.runs[run].algo
     model_class = DVMPC if algo == "dvmpc" else MODEL_FREE_CLASSES[algo]
@@ -137,7 +139,7 @@ def seeds_of(cfg: Config, name: str) -> int:
 # ------------------------------------------------------------------------------------------------ training
 def _make_model(cfg: Config, spec: RunSpec, seed: int, log_folder: Path) -> BaseAlgorithm:
     hyperparams = dict(spec.hyperparams)
-    env_kwargs = {**cfg.env_kwargs, "path": "random", "turn_time_constant": cfg.train_tau}
+    env_kwargs = {**cfg.env_kwargs, **dict(spec.env_kwargs), "path": "random", "turn_time_constant": cfg.train_tau}
     if spec.algo != "dvmpc":
         return build_model_free(spec.algo, spec.reward, seed, env_kwargs, log_folder, **hyperparams)
     return DVMPC("MpcPolicy", gym.make(ENV_IDS[spec.reward], **env_kwargs), seed=seed, **hyperparams)

@@ -333,3 +333,16 @@ def test_the_identification_options_reach_the_fit() -> None:
     np.testing.assert_array_equal(actions, model.policy.unscale_action(actions))  # the env's actions (a [-1, 1] box)
     with pytest.raises(ValueError, match="max_step=-1"):
         make_model(identify_kwargs={"max_step": -1})
+
+
+def test_the_lagged_shift_reads_its_state_from_the_next_observation_and_keeps_the_rest() -> None:
+    from robot_common import with_measured_state
+
+    x, o_prev, o_next = ca.SX.sym("x", 3, 4), ca.SX.sym("obs_prev", 2), ca.SX.sym("obs_next", 2)
+    nominal = ca.Function("shift", [x, o_prev, o_next], [ca.horzcat(x[:, 1:], x[:, -1])])  # drop the first column
+    shift = with_measured_state(nominal, 3, 2, 4, index=2, measured=lambda o: o[0] - o[1])
+    plan = np.arange(12.0).reshape(3, 4)  # (nx, n_states)
+    out = np.array(shift(plan, np.zeros(2), np.array([5.0, 1.5])))
+    expected = np.hstack([plan[:, 1:], plan[:, -1:]])
+    expected[2, 0] = 3.5  # 5.0 - 1.5: the measured lag, not the shifted plan's 9.0
+    np.testing.assert_array_equal(out, expected)

@@ -44,6 +44,7 @@ from cartpole_envs import symmetry
 from cartpole_envs.model import NU, NX, CartPoleParams, casadi_discrete_dynamics, casadi_dynamics, lagged_force, lagged_step
 from cartpole_envs.rewards import REWARD_FUNCTIONS, REWARD_TYPES, dense_residuals
 from robot_common.angles import nearest_turns
+from robot_common.shift import with_measured_state
 
 VALUE_INDEX: tuple[int, ...] = (0, 1, 2, 3, 4)
 """Observation entries that form the value input (the energy error follows them, see the module docstring)."""
@@ -330,8 +331,4 @@ class LaggedCartPolePredictionModel(CartPolePredictionModel):
 
     def shift_function(self, n_states: int) -> ca.Function:
         """The nominal shift, and the shifted plan's first force the next observation's measured one."""
-        x = ca.SX.sym("x", self.nx, n_states)
-        obs_prev, obs_next = ca.SX.sym("obs_prev", self.obs_dim), ca.SX.sym("obs_next", self.obs_dim)
-        out = super().shift_function(n_states)(x, obs_prev, obs_next)
-        out[4, 0] = obs_next[5]
-        return ca.Function("shift_state", [x, obs_prev, obs_next], [out], ["x", "obs_prev", "obs_next"], ["x_shifted"])
+        return with_measured_state(super().shift_function(n_states), self.nx, self.obs_dim, n_states, 4, lambda o: o[5])

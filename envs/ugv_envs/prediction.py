@@ -39,6 +39,7 @@ import casadi as ca
 import numpy as np
 
 from robot_common.angles import nearest_turns, wrap_angle
+from robot_common.shift import with_measured_state
 from ugv_envs import symmetry
 from ugv_envs.frenet import CMD_SLICE, PREVIEW_START
 from ugv_envs.model import (
@@ -367,8 +368,5 @@ class LaggedUGVPredictionModel(UGVPredictionModel):
     def shift_function(self, n_states: int) -> ca.Function:
         """The nominal shift, and the shifted plan's first lag the next observation's measured one: the warm start's
         check then compares what the nominal model predicts, and the lag is measured, not predicted, at every step."""
-        x = ca.SX.sym("x", self.nx, n_states)
-        obs_prev, obs_next = ca.SX.sym("obs_prev", self.obs_dim), ca.SX.sym("obs_next", self.obs_dim)
-        out = super().shift_function(n_states)(x, obs_prev, obs_next)
-        out[5, 0] = obs_next[4] - obs_next[CMD_SLICE][1]
-        return ca.Function("shift_state", [x, obs_prev, obs_next], [out], ["x", "obs_prev", "obs_next"], ["x_shifted"])
+        lag = lambda o: o[4] - o[CMD_SLICE][1]  # noqa: E731
+        return with_measured_state(super().shift_function(n_states), self.nx, self.obs_dim, n_states, 5, lag)

@@ -152,8 +152,7 @@ def curve_stats(run: dict[str, Any]) -> dict[str, float]:
 
 def learning_row(runs_dir: Path, name: str) -> dict[str, Any] | None:
     """The stored runs of one learner, summarised (``None`` if none is stored)."""
-    files = sorted(runs_dir.glob(f"{name}_seed*.json"))
-    runs = [json.loads(f.read_text()) for f in files if not f.name.endswith(".partial.json")]
+    runs = cartpole.run_records(runs_dir, name)
     if not runs:
         return None
     stats = [curve_stats(r) for r in runs]

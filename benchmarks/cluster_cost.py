@@ -24,7 +24,7 @@ import argparse
 import json
 from pathlib import Path
 
-from dvmpc_experiments.cartpole import DEFAULT_LEARNERS
+from dvmpc_experiments.cartpole import DEFAULT_LEARNERS, run_records
 from dvmpc_experiments.report import table
 from dvmpc_experiments.runs import schedule_seconds
 
@@ -36,8 +36,7 @@ def cartpole_costs(runs_dir: Path) -> dict[str, list[dict[str, float]]]:
     """The default learners' stored runs, as ``learner -> [{"train_s", "eval_s"} per seed]``."""
     out: dict[str, list[dict[str, float]]] = {}
     for name in DEFAULT_LEARNERS:
-        files = sorted(runs_dir.glob(f"{name}_seed*.json"))
-        records = [json.loads(f.read_text()) for f in files if not f.name.endswith(".partial.json")]
+        records = run_records(runs_dir, name)
         out[f"cartpole/{name}"] = [{"train_s": r["train_wall_s"], "eval_s": r["eval_wall_s"]} for r in records]
     return out
 

@@ -22,7 +22,6 @@ Example::
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +31,7 @@ import torch as th
 
 from dvmpc_experiments.evaluation import BOX, ENV_IDS, EVAL_PATHS, EvalEpisode, drive
 from dvmpc_experiments.plotting import control_point, plot_value, pyplot
+from dvmpc_experiments.report import read_tagged
 from sb3_dvmpc import DVMPC
 
 plt = pyplot()
@@ -94,7 +94,7 @@ def plot_predictions(run: dict[str, Any], l: float, every: int, out: Path, title
 
 
 def plot_curve(results: Path, tag: str, out: Path) -> None:
-    entry = json.loads(results.read_text())[tag]
+    entry = read_tagged(results)[tag]
     fig, ax = plt.subplots(figsize=(7, 4))
     for run in entry["runs"]:
         pts = run["curve"]

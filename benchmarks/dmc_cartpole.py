@@ -39,8 +39,8 @@ import torch as th
 
 from dmc_envs.prediction import DMCCartPolePredictionModel
 from dvmpc_experiments import plotting, scheduler
-from dvmpc_experiments.cartpole import config_entry, entry_hyperparams, eval_agent, package_defaults, stored, write_json
-from dvmpc_experiments.report import jsonable, table
+from dvmpc_experiments.cartpole import config_entry, entry_hyperparams, eval_agent, package_defaults, stored
+from dvmpc_experiments.report import jsonable, table, write_json
 from sb3_dvmpc.evaluation import CurveCallback, run_episode
 from sb3_dvmpc.zoo import build_model
 

@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import ast
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -54,6 +53,7 @@ from dvmpc_experiments.evaluation import (
     oracle_policy,
 )
 from dvmpc_experiments.hintless import without_goal
+from dvmpc_experiments.report import write_tagged
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.evaluation import CurveCallback
 from sb3_dvmpc.policies import DEFAULT_HORIZON
@@ -363,20 +363,8 @@ def main(argv: list[str] | None = None) -> None:
     print_table(tag, cfg, summary, base)
     print(f"   benchmark wall {total:.0f} s with {args.workers} workers")
 
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    data = json.loads(args.out.read_text()) if args.out.exists() else {}
-    data[tag] = {"config": cfg, "summary": summary, "baselines": base, "runs": runs, "benchmark_wall_s": total}
-    args.out.write_text(json.dumps(data, indent=1, default=_json_default))
-
-
-def _json_default(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, float) and math.isnan(x):
-        return None
-    raise TypeError(type(x))
+    write_tagged(args.out, tag, {"config": cfg, "summary": summary, "baselines": base, "runs": runs,
+                                 "benchmark_wall_s": total})  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ import torch as th
 
 from dvmpc_experiments import scheduler
 from dvmpc_experiments.evaluation import ENV_IDS, baseline_policy, episode_scores, eval_episodes, evaluate
+from dvmpc_experiments.report import write_tagged
 from sb3_dvmpc import DVMPC, MpcPolicy
 from sb3_dvmpc.evaluation import run_episode
 
@@ -249,10 +250,7 @@ def main(argv: list[str] | None = None) -> None:
     print_table(cfg, summary)
     total = time.perf_counter() - t0
     print(f"   wall {total:.0f} s with {args.workers} workers, load average {os.getloadavg()[0]:.1f}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    data = json.loads(args.out.read_text()) if args.out.exists() else {}
-    data[args.tag] = {"config": cfg, "summary": summary, "baselines": base, "runs": runs, "wall_s": total}
-    args.out.write_text(json.dumps(data, indent=1, default=lambda x: x.item() if isinstance(x, np.generic) else str(x)))
+    write_tagged(args.out, args.tag, {"config": cfg, "summary": summary, "baselines": base, "runs": runs, "wall_s": total})
 
 
 if __name__ == "__main__":

@@ -10,9 +10,20 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from dvmpc_experiments.cartpole import add_variant, entry_hyperparams, first_reach, learner_specs, step_ratio, stored
+from dvmpc_experiments.cartpole import (
+    add_variant,
+    entry_hyperparams,
+    first_reach,
+    learner_specs,
+    run_file,
+    run_records,
+    step_ratio,
+    stored,
+)
+from dvmpc_experiments.report import read_json, write_json
 from dvmpc_experiments.sample_efficiency import worst_drop
 
 LEARNERS = ("dvmpc_dense", "dmpc_sparse", "sac_dense")
@@ -34,7 +45,7 @@ def test_quick_benchmark_writes_every_learner_and_yardstick(quick_run: tuple[dic
         assert 0.0 <= data["yardsticks"][mode]["success"] <= 1.0
         assert len(data["yardsticks"][mode]["episodes"]) == len(data["config"]["eval_seeds"]) == 2
     assert sorted(p.name for p in (tmp / "runs").iterdir()) == sorted(
-        [f"{name}_seed0.json" for name in LEARNERS] + ["yardsticks.json"]
+        [f"{name}_seed0.json.gz" for name in LEARNERS] + ["yardsticks.json"]
     )
     assert {p.name for p in tmp.iterdir()} >= {"success_curves.png", "theta_traces.png", "cartpole.md"}
     assert 0 < data["training_runs"]["schedule_s"] <= data["training_runs"]["process_s"]
@@ -45,7 +56,7 @@ def test_quick_benchmark_curves_and_bounds(quick_run: tuple[dict, Path], learner
     data, tmp = quick_run
     spec, summary = data["config"]["learners"][learner], data["learners"][learner]
     (run_file,) = data["runs"][learner]  # the per-seed record, relative to the JSON's folder
-    run = json.loads((tmp / run_file).read_text())
+    run = read_json(tmp / run_file)
     steps = [p["steps"] for p in run["curve"]]
     assert steps[0] == 0 and steps[-1] == spec["budget"] == run["env_steps"]
     assert steps == list(range(0, spec["budget"] + 1, spec["every"]))
@@ -102,3 +113,21 @@ def test_a_stored_run_stays_valid_under_a_new_option_but_not_a_changed_default(t
     changed = {**old, "defaults": {"DVMPC": {"gate_every": 0}, "MpcPolicy": {"horizon": 5}}}
     assert stored(path, changed) is None
     assert stored(path, {**old, "learner": "y"}) is None
+
+
+def test_a_run_record_is_stored_gzipped_and_one_stored_before_is_still_found(tmp_path: Path) -> None:
+    sig = {"learner": "x", "budget": 10}
+    record = {"signature": sig, "seed": 1, "curve": [{"steps": 0, "success": np.float64(0.5)}]}
+    path = run_file(tmp_path, "x", 1)
+    assert path.name == "x_seed1.json.gz" and run_file(tmp_path, "x", 1, partial=True).name == "x_seed1.partial.json"
+    write_json(path, record)
+    assert stored(path, sig) == {**record, "curve": [{"steps": 0, "success": 0.5}]}
+    first = path.read_bytes()
+    write_json(path, record)
+    assert path.read_bytes() == first  # no time stamp in the gzip header: the same record, the same bytes
+    path.rename(tmp_path / "x_seed1.json.gz.old")
+    legacy = tmp_path / "x_seed1.json"  # a record written before the compression
+    legacy.write_text(json.dumps({**record, "curve": []}))
+    assert stored(path, sig)["curve"] == [] and stored(path, {**sig, "budget": 11}) is None
+    write_json(tmp_path / "x_seed0.json.gz", {**record, "seed": 0})
+    assert [r["seed"] for r in run_records(tmp_path, "x")] == [0, 1]

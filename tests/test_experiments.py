@@ -187,13 +187,35 @@ def _results(out: Path) -> dict[str, object]:
             return [strip(v) for v in x]
         return x.replace(str(out), "<out>") if isinstance(x, str) else x
 
-    return {str(p.relative_to(out)): strip(json.loads(p.read_text())) for p in sorted(out.rglob("*.json"))}
+    from dvmpc_experiments.report import read_json
+
+    files = sorted([*out.rglob("*.json"), *out.rglob("*.json.gz")])  # the cart-pole's run records are gzipped
+    return {str(p.relative_to(out)): strip(read_json(p)) for p in files}
 
 
 def test_the_quick_reproduction_on_ray_equals_the_local_one(quick_all: Path, tmp_path: Path) -> None:
     pytest.importorskip("ray")
     _quick(["all", "--backend", "ray"], tmp_path)
     local, ray = _results(quick_all), _results(tmp_path)
-    assert len(local) >= 15 and local.keys() == ray.keys()  # every run record, every experiment, the summary
+    assert len(local) >= 16 and local.keys() == ray.keys()  # every run record, every experiment, the summary
     for name in local:
         assert ray[name] == local[name], name
+
+
+def test_tagged_results_keep_summaries_readable_and_records_compressed(tmp_path: Path) -> None:
+    from dvmpc_experiments.report import read_tagged, records_path, write_tagged
+
+    path = tmp_path / "learning.json"
+    first = {"config": {"steps": 3}, "summary": {"score": np.float64(0.5)}, "runs": [{"seed": 0, "curve": [1.0, np.nan]}]}
+    write_tagged(path, "a", first)
+    write_tagged(path, "b", {"config": {}, "summary": {"score": 1.0}})  # no records: nothing of it in the gz file
+    write_tagged(path, "a", {**first, "summary": {"score": 0.75}})  # a tag written again replaces its entry in place
+    assert json.loads(path.read_text()) == {"a": {"config": {"steps": 3}, "summary": {"score": 0.75}},
+                                            "b": {"config": {}, "summary": {"score": 1.0}}}  # fmt: skip
+    assert records_path(path).name == "learning_runs.jsonl.gz"
+    assert read_tagged(path)["a"]["runs"] == [{"seed": 0, "curve": [1.0, None]}]  # NaN as JSON's null
+    assert "runs" not in read_tagged(path)["b"] and "runs" not in read_tagged(path, records=False)["a"]
+    before = records_path(path).read_bytes()
+    write_tagged(path, "b", {"config": {}, "summary": {"score": 1.0}})
+    assert records_path(path).read_bytes() == before  # the same records, the same bytes: no diff in git
+    assert read_tagged(tmp_path / "missing.json") == {}

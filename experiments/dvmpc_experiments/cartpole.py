@@ -23,7 +23,7 @@ dense entry's solver settings (N = 40). Every episode is scored on both rewards 
 The table gives per learner the final success (pooled over seeds, and per seed), the mean returns, and per seed the
 env steps and the training wall time (evaluations excluded) to first reach 80% and 100% success, with SAC's steps
 over DVMPC's. Each (learner, seed) run is one process (one torch thread) and stores its result in
-``OUT/cartpole/runs/<learner>_seed<k>.json`` (``.partial.json`` while it runs); a stored result with the same settings
+``OUT/cartpole/runs/<learner>_seed<k>.json.gz`` (``.partial.json`` while it runs); a stored result with the same settings
 is reused, so that an interrupted run resumes and runs of separate learners merge. It writes
 ``OUT/cartpole/cartpole.json`` and ``cartpole.md``, and PNGs beside them: the success curves, the sparse value surface
 V(theta, theta_dot) at x = x_dot = 0, and theta(t) of one evaluation episode per controller.
@@ -50,7 +50,7 @@ from cartpole_envs.success import held_upright
 from dvmpc_experiments import plotting, sample_efficiency
 from dvmpc_experiments.config import Config
 from dvmpc_experiments.hintless import without_goal
-from dvmpc_experiments.report import jsonable, table, write
+from dvmpc_experiments.report import jsonable, read_json, table, write, write_json
 from dvmpc_experiments.runs import STEP_COST, schedule_seconds
 from dvmpc_experiments.scheduler import Scheduler, Task
 from dvmpc_experiments.scheduler import add_arguments as add_scheduler_arguments
@@ -199,14 +199,17 @@ def value_surface(policy: Any, n_theta: int = 73, n_rate: int = 41, rate_max: fl
 
 
 def run_file(runs_dir: Path, learner: str, seed: int, partial: bool = False) -> Path:
-    return runs_dir / f"{learner}_seed{seed}{'.partial' if partial else ''}.json"
+    """A run's record: ``<learner>_seed<k>.json.gz`` (its curve and value surfaces, a fifth of their JSON's size in
+    git), or ``.partial.json`` while it runs."""
+    return runs_dir / f"{learner}_seed{seed}{'.partial.json' if partial else '.json.gz'}"
 
 
-def write_json(path: Path, data: Any) -> None:
-    """Write through a temporary file, so that a reader (or a killed run) never sees half a file."""
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(jsonable(data)))
-    tmp.replace(path)
+def run_records(runs_dir: Path, learner: str) -> list[dict[str, Any]]:
+    """Every complete stored record of a learner, in seed order (a ``.json`` one written before the compression too,
+    where no ``.json.gz`` one replaces it)."""
+    done = [f for f in runs_dir.glob(f"{learner}_seed*.json*") if ".partial." not in f.name and f.suffix in (".json", ".gz")]
+    files = {f.name.removesuffix(".gz"): f for f in sorted(done, key=lambda f: f.suffix == ".gz")}  # .gz last: it wins
+    return sorted((read_json(f) for f in files.values()), key=lambda r: r["seed"])
 
 
 def package_defaults() -> dict[str, Any]:
@@ -321,10 +324,13 @@ its first default, not with today's."""
 
 
 def stored(path: Path, sig: dict) -> dict | None:
-    """A stored result with this signature, or ``None``."""
+    """A stored result with this signature, or ``None`` (a ``.json.gz`` record is also looked for as the ``.json`` it
+    was written as before the compression)."""
+    if not path.exists() and path.name.endswith(".json.gz"):
+        path = path.with_suffix("")
     if not path.exists():
         return None
-    data = json.loads(path.read_text())
+    data = read_json(path)
     ran_with = _with_first_defaults(data.get("signature"))
     return data if ran_with == _as_stored(json.loads(json.dumps(jsonable(sig))), ran_with) else None
 

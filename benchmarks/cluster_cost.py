@@ -7,11 +7,11 @@ on this project's 2-core machines:
 
 * the cart-pole's runs: each stored record's training and curve-evaluation seconds
   (``benchmarks/results/experiments/cartpole/runs/``, the experiment's default learners);
-* the UGV's runs (their records are not in git; SAC's alone are 5,500 process seconds): each seed's training seconds
+* the UGV's runs (their records are not in git): each seed's training seconds
   from the committed ``sample-efficiency`` and ``training`` results, scaled by the summary's measured process seconds
   over their sum, i.e. each run given the same share of curve evaluations.
 
-The experiments' own evaluations after the runs (``summary.json``'s ``wall_s``, under 2 minutes) are added once: they
+The experiments' own evaluations after the runs (``summary.json``'s ``wall_s``) are added once: they
 run on the driver's scheduler after the last run. Writes ``benchmarks/results/cluster_cost.json`` and prints the
 table::
 

@@ -152,7 +152,7 @@ def curve_stats(run: dict[str, Any]) -> dict[str, float]:
 
 def learning_row(runs_dir: Path, name: str) -> dict[str, Any] | None:
     """The stored runs of one learner, summarised (``None`` if none is stored)."""
-    runs = cartpole.run_records(runs_dir, name)
+    runs = cartpole.run_store(runs_dir).records(name)
     if not runs:
         return None
     stats = [curve_stats(r) for r in runs]

@@ -24,7 +24,7 @@ import argparse
 import json
 from pathlib import Path
 
-from dvmpc_experiments.cartpole import DEFAULT_LEARNERS, run_records
+from dvmpc_experiments.cartpole import DEFAULT_LEARNERS, run_store
 from dvmpc_experiments.report import table
 from dvmpc_experiments.runs import schedule_seconds
 
@@ -36,7 +36,7 @@ def cartpole_costs(runs_dir: Path) -> dict[str, list[dict[str, float]]]:
     """The default learners' stored runs, as ``learner -> [{"train_s", "eval_s"} per seed]``."""
     out: dict[str, list[dict[str, float]]] = {}
     for name in DEFAULT_LEARNERS:
-        records = run_records(runs_dir, name)
+        records = run_store(runs_dir).records(name)
         out[f"cartpole/{name}"] = [{"train_s": r["train_wall_s"], "eval_s": r["eval_wall_s"]} for r in records]
     return out
 

@@ -31,7 +31,7 @@ import torch as th
 
 from dvmpc_experiments.evaluation import BOX, ENV_IDS, EVAL_PATHS, EvalEpisode, drive
 from dvmpc_experiments.plotting import control_point, plot_value, pyplot
-from dvmpc_experiments.report import read_tagged
+from dvmpc_experiments.report import read_tagged, save_figure
 from sb3_dvmpc import DVMPC
 
 plt = pyplot()
@@ -89,7 +89,7 @@ def plot_predictions(run: dict[str, Any], l: float, every: int, out: Path, title
     ax2.legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(out / "predictions.png", dpi=110)
+    save_figure(fig, out / "predictions.png", 110)
     plt.close(fig)
 
 
@@ -111,7 +111,7 @@ def plot_curve(results: Path, tag: str, out: Path) -> None:
     ax.set_title(f"{tag}: learning curves")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "learning_curve.png", dpi=110)
+    save_figure(fig, out / "learning_curve.png", 110)
     plt.close(fig)
 
 
@@ -138,7 +138,7 @@ def plot_compare(paths: list[Path], reward: str, path: str, tau: float, mode: st
     for ax in axes:
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "compare.png", dpi=100)
+    save_figure(fig, out / "compare.png", 100)
     plt.close(fig)
 
 

@@ -10,10 +10,11 @@ the training reward's shift:
 * **learning**: DVMPC built from the zoo entries (``zoo_configs/dvmpc.yml``, as ``dvmpc-zoo train`` builds them),
   ``--steps`` DMC steps (action repeat counted, as TD-MPC counts them) per seed, the DMC return of the same 5 fixed
   episodes every ``--every`` DMC steps and at the start. One process per (task, seed) on ``--workers`` processes; each
-  run is stored in ``--runs`` (``<task>_seed<k>.json``, ``.partial.json`` while it runs) and a stored run with the
-  same settings is reused. The table puts TD-MPC's per-seed range beside (:data:`TDMPC_PUBLISHED`).
+  run is stored in the run store ``--runs`` (``<task>_seed<k>.<digest>.json.gz``, a partial record while it runs;
+  :class:`~dvmpc_experiments.store.RunStore`) and a stored run with the same settings is reused. The table puts
+  TD-MPC's per-seed range beside (:data:`TDMPC_PUBLISHED`).
 * **sac** (``learning --algo sac``): SAC from its zoo entry (``zoo_configs/sac.yml``), the same budget, curve and
-  episodes, 3 seeds by default: the same-run model-free baseline (``sac_<task>_seed<k>.json`` in ``--runs``).
+  episodes, 3 seeds by default: the same-run model-free baseline (named ``sac_<task>`` in ``--runs``).
 
 Examples::
 
@@ -39,8 +40,9 @@ import torch as th
 
 from dmc_envs.prediction import DMCCartPolePredictionModel
 from dvmpc_experiments import plotting, scheduler
-from dvmpc_experiments.cartpole import config_entry, entry_hyperparams, eval_agent, package_defaults, stored
-from dvmpc_experiments.report import jsonable, table, write_json
+from dvmpc_experiments.cartpole import config_entry, entry_hyperparams, eval_agent, run_store
+from dvmpc_experiments.report import jsonable, save_figure, table
+from dvmpc_experiments.store import package_defaults
 from sb3_dvmpc.evaluation import CurveCallback, run_episode
 from sb3_dvmpc.zoo import build_model
 
@@ -132,9 +134,9 @@ def signature(task: str, steps: int, every: int, variant: dict[str, Any] | None 
     return {**sig, "variant": variant} if variant else sig
 
 
-def run_path(runs: Path, task: str, seed: int, partial: bool = False, algo: str = "dvmpc") -> Path:
-    prefix = "" if algo == "dvmpc" else f"{algo}_"
-    return runs / f"{prefix}{task}_seed{seed}{'.partial' if partial else ''}.json"
+def run_name(task: str, algo: str = "dvmpc") -> str:
+    """A learning run's name in the store: the task, prefixed by the algorithm unless DVMPC."""
+    return task if algo == "dvmpc" else f"{algo}_{task}"
 
 
 def train_seed(task: str, seed: int, steps: int, every: int, runs: str, variant: dict[str, Any] | None = None,
@@ -142,12 +144,12 @@ def train_seed(task: str, seed: int, steps: int, every: int, runs: str, variant:
     """Train one seed of ``algo`` from its zoo entry (and a variant's changes) with a DMC-return curve; store it in
     ``runs`` and return it."""
     th.set_num_threads(1)
-    sig, partial = signature(task, steps, every, variant, algo), run_path(Path(runs), task, seed, True, algo)
+    sig, store, name = signature(task, steps, every, variant, algo), run_store(Path(runs)), run_name(task, algo)
 
     def point(m: Any) -> dict[str, Any]:
         returns = dmc_returns(eval_agent(m), ENV_IDS[task])
         done = [*curve.points, {"steps": m.num_timesteps, "returns": returns}]
-        write_json(partial, {"signature": sig, "seed": seed, "complete": False, "curve": _in_dmc_steps(done)})
+        store.put(name, sig, seed, {"seed": seed, "complete": False, "curve": _in_dmc_steps(done)}, partial=True)
         return {"returns": returns}
 
     with tempfile.TemporaryDirectory() as logs:
@@ -158,8 +160,7 @@ def train_seed(task: str, seed: int, steps: int, every: int, runs: str, variant:
         wall = time.perf_counter() - t0
     result = {"signature": sig, "seed": seed, "complete": True, "curve": _in_dmc_steps(curve.points),
               "train_wall_s": wall - curve.eval_time, "eval_wall_s": curve.eval_time}  # fmt: skip
-    write_json(run_path(Path(runs), task, seed, algo=algo), result)
-    partial.unlink(missing_ok=True)
+    store.put(name, sig, seed, result)  # and the partial record goes
     return result
 
 
@@ -172,14 +173,15 @@ def learning(tasks: list[str], seeds: int, steps: int, every: int, runs: Path, p
     """Every (task, seed) of ``algo`` not stored yet on the scheduler, then each task's runs (``no_train``:
     stored only, partial ones included); ``variant`` changes the zoo entries (see :func:`hyperparams`)."""
     runs.mkdir(parents=True, exist_ok=True)
+    store = run_store(runs)
     results: dict[str, dict[int, dict]] = {task: {} for task in tasks}
     with pool:
         futures = {}
         for task in tasks:
             sig = signature(task, steps, every, variant, algo)
             for seed in range(seeds):
-                done = stored(run_path(runs, task, seed, algo=algo), sig)
-                done = done or (stored(run_path(runs, task, seed, True, algo), sig) if no_train else None)
+                done = store.get(run_name(task, algo), sig, seed)
+                done = done or (store.get(run_name(task, algo), sig, seed, partial=True) if no_train else None)
                 if done is not None:
                     results[task][seed] = done
                 elif not no_train:
@@ -257,7 +259,7 @@ def plot(result: dict[str, Any], path: Path, sac: dict[str, Any] | None = None) 
         ax.grid(alpha=0.3)
     fig.text(0.01, 0.01, f"TD-MPC: {TDMPC_CITATION}", fontsize=7)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, 120)
     plt.close(fig)
 
 

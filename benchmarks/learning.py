@@ -4,7 +4,9 @@ Trains DVMPC on ``path="random"`` for each seed, then evaluates the learned valu
 evaluation set of ``dvmpc_experiments.evaluation`` (three paths, fixed and seeded spread starts), next to Naive and
 Expert MPC driven on the same episodes. Prints the score ``(R - R_naive) / (R_expert - R_naive)``, the return per
 episode, terminations, wall time and env steps as mean and spread over the seeds, and merges the run into
-``benchmarks/results/learning.json`` under its ``--tag``.
+``benchmarks/results/learning.json`` under its ``--tag``. Each seed is a run of the run store ``--store``
+(:class:`~dvmpc_experiments.store.RunStore`, keyed by :func:`run_key`): a seed stored with the same settings is reused,
+so that a stopped benchmark resumes and a tag re-made from the same settings trains nothing.
 
 Examples (the presets set reward, tau, steps and modes; ``--algo``/``--policy``/``--eval`` override single knobs)::
 
@@ -54,12 +56,17 @@ from dvmpc_experiments.evaluation import (
 )
 from dvmpc_experiments.hintless import without_goal
 from dvmpc_experiments.report import write_tagged
+from dvmpc_experiments.store import RunStore, package_defaults
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.evaluation import CurveCallback
 from sb3_dvmpc.policies import DEFAULT_HORIZON
 from ugv_envs.paths import PATH_NAMES
 
 RESULTS = Path(__file__).resolve().parent / "results" / "learning.json"
+STORE = Path(__file__).resolve().parent / "results" / "runs"
+"""The default run store of the benchmarks (not committed: ``learning_runs.jsonl.gz`` keeps the records)."""
+PRESENTATION: tuple[str, ...] = ("tag", "preset", "command", "seeds", "save_dir")
+"""Configuration keys that change how a run is named or shown, not what it computes: not in its key."""
 
 DMPC_R = {"name": "dmpc+reward", "mode": "dmpc", "reward_weight": 1.0}
 DMPC_LIE = {"name": "dmpc (lie)", "mode": "dmpc", "value_stage": "lie"}
@@ -128,6 +135,12 @@ def eval_copy(model: DVMPC, controller: dict[str, Any], overrides: dict[str, Any
     """A copy of the model's policy as an evaluation controller, sharing nothing with the training actor."""
     mode, settings = controller_settings(controller, overrides)
     return model.policy.clone(mode, **settings)
+
+
+def run_key(cfg: dict[str, Any]) -> dict[str, Any]:
+    """What a seed's result depends on: the configuration without its :data:`PRESENTATION`, and the package's
+    defaults (a changed default is a new run)."""
+    return {**{k: v for k, v in cfg.items() if k not in PRESENTATION}, "defaults": package_defaults()}
 
 
 def train_and_evaluate(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
@@ -325,6 +338,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-goal-hint", action="store_true",
                         help="train with the env's prediction model without value_input_goal (dvmpc_experiments.hintless)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="the JSON file the run is merged into")
+    parser.add_argument("--store", type=Path, default=STORE, help="the run store (a stored seed of these settings is reused)")
     args = parser.parse_args(argv)
 
     cfg: dict[str, Any] = dict(PRESETS[args.preset])
@@ -356,7 +370,9 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     with scheduler.from_args(args) as pool:
         base_future = pool.submit(baselines, cfg)
-        runs = pool.map(train_and_evaluate, [(cfg, seed) for seed in range(args.seeds)])
+        # With --save-dir every seed trains: the models are what it is for.
+        runs = RunStore(args.store).run(pool, "learning", run_key(cfg), range(args.seeds), train_and_evaluate, cfg,
+                                        fresh=bool(args.save_dir))  # fmt: skip
         base = base_future.result()
     total = time.perf_counter() - t0
     summary = summarise(cfg, runs, base)

@@ -15,7 +15,9 @@ It separates the value's formulation from its learning. For each seed:
 
 Scores are ``(R - R_naive) / (R_expert - R_naive)``: against the default Naive and Expert (N = 20), and against
 Naive at the controller's own horizon ("same-settings Naive"). The table gives means over seeds with the spread;
-the JSON (``benchmarks/results/oracle_value.json``, merged under ``--tag``) every episode.
+the JSON (``benchmarks/results/oracle_value.json``, merged under ``--tag``) every episode. Each seed is a run of the
+run store ``--store`` (:class:`~dvmpc_experiments.store.RunStore`, keyed by the configuration and the package's
+defaults): a seed stored with the same settings is reused.
 
     python benchmarks/oracle_value.py                                  # every design, 5 seeds
     python benchmarks/oracle_value.py --designs mlp icnn --seeds 2 --tag quick
@@ -39,10 +41,13 @@ import torch as th
 from dvmpc_experiments import scheduler
 from dvmpc_experiments.evaluation import ENV_IDS, baseline_policy, episode_scores, eval_episodes, evaluate
 from dvmpc_experiments.report import write_tagged
+from dvmpc_experiments.store import RunStore, package_defaults
 from sb3_dvmpc import DVMPC, MpcPolicy
 from sb3_dvmpc.evaluation import run_episode
 
 RESULTS = Path(__file__).resolve().parent / "results" / "oracle_value.json"
+STORE = Path(__file__).resolve().parent / "results" / "runs"
+"""The default run store of the benchmarks (not committed: ``oracle_value_runs.jsonl.gz`` keeps the records)."""
 
 PAPER: dict[str, Any] = {
     "value_architecture": "mlp",
@@ -116,6 +121,12 @@ def fit(policy: MpcPolicy, data: dict[str, np.ndarray], epochs: int, seed: int, 
             "held_out_mse": float(th.mean((net(s_test) - y_test) ** 2)),
             "return_var": float(th.var(y_test)),
         }
+
+
+def run_key(cfg: dict[str, Any]) -> dict[str, Any]:
+    """What a seed's result depends on: the configuration without its command line and seed count, and the package's
+    defaults."""
+    return {**{k: v for k, v in cfg.items() if k not in ("command", "seeds")}, "defaults": package_defaults()}
 
 
 def run_seed(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
@@ -227,6 +238,7 @@ def main(argv: list[str] | None = None) -> None:
     scheduler.add_arguments(parser)
     parser.add_argument("--tag", default="default")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--store", type=Path, default=STORE, help="the run store (a stored seed of these settings is reused)")
     args = parser.parse_args(argv)
 
     design_kwargs = with_extras(DESIGNS, args.design, args.designs)
@@ -244,7 +256,7 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     with scheduler.from_args(args) as pool:
         base_future = pool.submit(baselines, cfg)
-        runs = pool.map(run_seed, [(cfg, seed) for seed in range(args.seeds)])
+        runs = RunStore(args.store).run(pool, "oracle_value", run_key(cfg), range(args.seeds), run_seed, cfg)
         base = base_future.result()
     summary = summarise(cfg, runs, base)
     print_table(cfg, summary)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -18,10 +19,8 @@ from dvmpc_experiments.cartpole import (
     entry_hyperparams,
     first_reach,
     learner_specs,
-    run_file,
-    run_records,
+    run_store,
     step_ratio,
-    stored,
 )
 from dvmpc_experiments.report import read_json, write_json
 from dvmpc_experiments.sample_efficiency import worst_drop
@@ -44,9 +43,10 @@ def test_quick_benchmark_writes_every_learner_and_yardstick(quick_run: tuple[dic
     for mode in ("expert", "naive"):
         assert 0.0 <= data["yardsticks"][mode]["success"] <= 1.0
         assert len(data["yardsticks"][mode]["episodes"]) == len(data["config"]["eval_seeds"]) == 2
-    assert sorted(p.name for p in (tmp / "runs").iterdir()) == sorted(
-        [f"{name}_seed0.json.gz" for name in LEARNERS] + ["yardsticks.json"]
-    )
+    names = sorted(p.name for p in (tmp / "runs").iterdir())  # one record per run, content-keyed; no partial left
+    keyed = r"\.[0-9a-f]{12}\.json\.gz"
+    expected = sorted([*(f"{name}_seed0{keyed}" for name in LEARNERS), f"yardsticks{keyed}"])
+    assert len(names) == len(expected) and all(re.fullmatch(e, n) for e, n in zip(expected, names, strict=True)), names
     assert {p.name for p in tmp.iterdir()} >= {"success_curves.png", "theta_traces.png", "cartpole.md"}
     assert 0 < data["training_runs"]["schedule_s"] <= data["training_runs"]["process_s"]
 
@@ -103,31 +103,31 @@ def test_a_variant_replaces_hyperparameters_and_merges_policy_kwargs() -> None:
 
 def test_a_stored_run_stays_valid_under_a_new_option_but_not_a_changed_default(tmp_path: Path) -> None:
     old = {"learner": "x", "defaults": {"DVMPC": {"gate_every": 4000}, "MpcPolicy": {"horizon": 5}}}
-    path = tmp_path / "run.json"
-    path.write_text(json.dumps({"signature": old, "curve": []}))
+    (tmp_path / "x_seed0.json").write_text(json.dumps({"signature": old, "curve": []}))  # stored before the digests
+    store = run_store(tmp_path)
     # New options: one whose default is as it was added, and one whose default changed since (the run ran with its
     # first default, 0, not with a later one).
     for confirm, valid in ((0, True), (10, False)):
         gate = {"gate_every": 4000, "gate_tolerance": 0.0, "gate_confirm_episodes": confirm}
-        assert (stored(path, {**old, "defaults": {"DVMPC": gate, "MpcPolicy": {"horizon": 5}}}) is not None) is valid
+        assert (store.get("x", {**old, "defaults": {"DVMPC": gate, "MpcPolicy": {"horizon": 5}}}, 0) is not None) is valid
     changed = {**old, "defaults": {"DVMPC": {"gate_every": 0}, "MpcPolicy": {"horizon": 5}}}
-    assert stored(path, changed) is None
-    assert stored(path, {**old, "learner": "y"}) is None
+    assert store.get("x", changed, 0) is None
+    assert store.get("x", {**old, "learner": "y"}, 0) is None
 
 
 def test_a_run_record_is_stored_gzipped_and_one_stored_before_is_still_found(tmp_path: Path) -> None:
     sig = {"learner": "x", "budget": 10}
-    record = {"signature": sig, "seed": 1, "curve": [{"steps": 0, "success": np.float64(0.5)}]}
-    path = run_file(tmp_path, "x", 1)
-    assert path.name == "x_seed1.json.gz" and run_file(tmp_path, "x", 1, partial=True).name == "x_seed1.partial.json"
-    write_json(path, record)
-    assert stored(path, sig) == {**record, "curve": [{"steps": 0, "success": 0.5}]}
+    record = {"seed": 1, "curve": [{"steps": 0, "success": np.float64(0.5)}]}
+    store = run_store(tmp_path)
+    path = store.put("x", sig, 1, record)
+    assert path.name.startswith("x_seed1.") and path.name.endswith(".json.gz")
+    assert store.get("x", sig, 1) == {**record, "signature": sig, "curve": [{"steps": 0, "success": 0.5}]}
     first = path.read_bytes()
-    write_json(path, record)
+    store.put("x", sig, 1, record)
     assert path.read_bytes() == first  # no time stamp in the gzip header: the same record, the same bytes
-    path.rename(tmp_path / "x_seed1.json.gz.old")
-    legacy = tmp_path / "x_seed1.json"  # a record written before the compression
-    legacy.write_text(json.dumps({**record, "curve": []}))
-    assert stored(path, sig)["curve"] == [] and stored(path, {**sig, "budget": 11}) is None
-    write_json(tmp_path / "x_seed0.json.gz", {**record, "seed": 0})
-    assert [r["seed"] for r in run_records(tmp_path, "x")] == [0, 1]
+    path.unlink()
+    legacy = tmp_path / "x_seed1.json"  # a record written before the compression and the digests
+    legacy.write_text(json.dumps({**record, "signature": sig, "curve": []}))
+    assert store.get("x", sig, 1)["curve"] == [] and store.get("x", {**sig, "budget": 11}, 1) is None
+    write_json(tmp_path / "x_seed0.json.gz", {**record, "signature": sig, "seed": 0})
+    assert [r["seed"] for r in store.records("x")] == [0, 1]

@@ -19,6 +19,7 @@ from dvmpc_experiments.evaluation import episode_scores, episode_summary, eval_e
 from dvmpc_experiments.mismatch import heading_wraps
 from dvmpc_experiments.runs import build_model_free, schedule_seconds
 from dvmpc_experiments.sample_efficiency import first_reach, thresholds
+from dvmpc_experiments.store import RunStore
 from sb3_dvmpc.evaluation import EpisodeRecord
 
 EXPERIMENTS = ("mismatch", "training", "paths", "sample-efficiency", "cartpole")
@@ -150,7 +151,7 @@ def test_the_quick_reproduction_writes_every_experiment(quick_all: Path, tmp_pat
         assert mismatch["controllers"]["Naive"]["per_tau"][tau]["score"] == [0.0]
         assert mismatch["controllers"]["Expert"]["per_tau"][tau]["score"] == [1.0]
         assert mismatch["controllers"]["Naive oracle"]["per_tau"][tau]["oracle_cost_ratio"] == [1.0]
-    ident = json.loads((tmp_path / "runs" / "dvmpc_ident_seed0.json").read_text())
+    (ident,) = RunStore(tmp_path / "runs").records("dvmpc_ident")
     assert ident["key"]["env_kwargs"]["model_turn_lag"] is True
 
     paths = json.loads((tmp_path / "paths" / "paths.json").read_text())
@@ -168,7 +169,8 @@ def test_the_quick_reproduction_writes_every_experiment(quick_all: Path, tmp_pat
     assert 0 < cost["schedule_s"] <= cost["process_s"]
 
     # A second command reuses the stored training runs (a full reproduction resumes the same way).
-    stored = {p: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*.json")}
+    stored = {p: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*.json.gz")}
+    assert len(stored) == len(make_config(quick=True).runs)  # one record per run and seed
     _quick(["training"], tmp_path)
     assert {p: p.stat().st_mtime_ns for p in stored} == stored
 
@@ -206,7 +208,8 @@ def test_tagged_results_keep_summaries_readable_and_records_compressed(tmp_path:
     from dvmpc_experiments.report import read_tagged, records_path, write_tagged
 
     path = tmp_path / "learning.json"
-    first = {"config": {"steps": 3}, "summary": {"score": np.float64(0.5)}, "runs": [{"seed": 0, "curve": [1.0, np.nan]}]}
+    first = {"config": {"steps": 3}, "summary": {"score": np.float64(0.5)}, "runs": [{"seed": 0, "curve": [1.0, np.nan]}],
+             "baselines": {"naive": [{"return": -1.23456789}]}}  # fmt: skip
     write_tagged(path, "a", first)
     write_tagged(path, "b", {"config": {}, "summary": {"score": 1.0}})  # no records: nothing of it in the gz file
     write_tagged(path, "a", {**first, "summary": {"score": 0.75}})  # a tag written again replaces its entry in place
@@ -214,8 +217,43 @@ def test_tagged_results_keep_summaries_readable_and_records_compressed(tmp_path:
                                             "b": {"config": {}, "summary": {"score": 1.0}}}  # fmt: skip
     assert records_path(path).name == "learning_runs.jsonl.gz"
     assert read_tagged(path)["a"]["runs"] == [{"seed": 0, "curve": [1.0, None]}]  # NaN as JSON's null
+    assert read_tagged(path)["a"]["baselines"] == {"naive": [{"return": -1.23457}]}  # in the records, to 6 digits
     assert "runs" not in read_tagged(path)["b"] and "runs" not in read_tagged(path, records=False)["a"]
     before = records_path(path).read_bytes()
     write_tagged(path, "b", {"config": {}, "summary": {"score": 1.0}})
     assert records_path(path).read_bytes() == before  # the same records, the same bytes: no diff in git
     assert read_tagged(tmp_path / "missing.json") == {}
+
+
+def test_significant_rounds_floats_only() -> None:
+    from dvmpc_experiments.report import significant
+
+    data = {"V": np.array([[123.456, -0.0012345]]), "n": [3, True, None], "x": np.float32(2.5), "bad": float("inf")}
+    assert significant(data) == {"V": [[123.0, -0.00123]], "n": [3, True, None], "x": 2.5, "bad": None}
+    assert significant([9.87654], 2) == [9.9]
+
+
+def test_an_experiments_episodes_are_written_beside_its_summary(tmp_path: Path) -> None:
+    from dvmpc_experiments.report import read_json, write
+
+    folder = write(tmp_path, "demo", {"controllers": {"a": 1}, "episodes": {"a": [{"return": -1.5}]}}, "| t |")
+    assert json.loads((folder / "demo.json").read_text()) == {"controllers": {"a": 1}}
+    assert read_json(folder / "demo_episodes.json.gz") == {"a": [{"return": -1.5}]}
+    write(tmp_path, "plain", {"controllers": {}}, "x")
+    assert not (tmp_path / "plain" / "plain_episodes.json.gz").exists()
+
+
+def test_figures_are_saved_with_a_palette_of_at_most_256_colours(tmp_path: Path) -> None:
+    from PIL import Image
+
+    from dvmpc_experiments.plotting import pyplot
+    from dvmpc_experiments.report import save_figure
+
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(3, 2))
+    ax.contourf(np.random.default_rng(0).normal(size=(20, 20)), levels=30)
+    save_figure(fig, tmp_path / "f.png", 50)
+    plt.close(fig)
+    image = Image.open(tmp_path / "f.png")
+    assert image.mode == "P" and image.size == (150, 100)  # 3 x 2 inches at 50 dpi
+    assert len(image.getcolors()) <= 256

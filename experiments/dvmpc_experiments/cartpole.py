@@ -22,9 +22,10 @@ dense entry's solver settings (N = 40). Every episode is scored on both rewards 
 
 The table gives per learner the final success (pooled over seeds, and per seed), the mean returns, and per seed the
 env steps and the training wall time (evaluations excluded) to first reach 80% and 100% success, with SAC's steps
-over DVMPC's. Each (learner, seed) run is one process (one torch thread) and stores its result in
-``OUT/cartpole/runs/<learner>_seed<k>.json.gz`` (``.partial.json`` while it runs); a stored result with the same settings
-is reused, so that an interrupted run resumes and runs of separate learners merge. It writes
+over DVMPC's. Each (learner, seed) run is one process (one torch thread) and stores its result in the run store
+``OUT/cartpole/runs/`` (:class:`~dvmpc_experiments.store.RunStore`, keyed by :func:`signature`; a partial record while it
+runs); a stored result with the same settings is reused, so that an interrupted run resumes, runs of separate learners
+merge, and a changed setting is a new run beside the old. It writes
 ``OUT/cartpole/cartpole.json`` and ``cartpole.md``, and PNGs beside them: the success curves, the sparse value surface
 V(theta, theta_dot) at x = x_dot = 0, and theta(t) of one evaluation episode per controller.
 """
@@ -32,7 +33,6 @@ V(theta, theta_dot) at x = x_dot = 0, and theta(t) of one evaluation episode per
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import math
 import tempfile
@@ -50,12 +50,12 @@ from cartpole_envs.success import held_upright
 from dvmpc_experiments import plotting, sample_efficiency
 from dvmpc_experiments.config import Config
 from dvmpc_experiments.hintless import without_goal
-from dvmpc_experiments.report import jsonable, read_json, table, write, write_json
+from dvmpc_experiments.report import save_figure, significant, table, write
 from dvmpc_experiments.runs import STEP_COST, schedule_seconds
 from dvmpc_experiments.scheduler import Scheduler, Task
 from dvmpc_experiments.scheduler import add_arguments as add_scheduler_arguments
 from dvmpc_experiments.scheduler import from_args as scheduler_from_args
-from sb3_dvmpc import DVMPC, MpcPolicy
+from dvmpc_experiments.store import RunStore, package_defaults
 from sb3_dvmpc.evaluation import CurveCallback, mpc_policy, run_episode
 from sb3_dvmpc.zoo import build_model, config_path
 
@@ -183,8 +183,9 @@ def eval_agent(model: Any) -> Any:
     return policy.clone() if policy is not None else model
 
 
-def value_surface(policy: Any, n_theta: int = 73, n_rate: int = 41, rate_max: float = 10.0) -> dict[str, Any]:
-    """``V`` over ``(theta, theta_dot)`` with the cart at rest at the centre (and zero force)."""
+def value_surface(policy: Any, n_theta: int = 37, n_rate: int = 21, rate_max: float = 10.0) -> dict[str, Any]:
+    """``V`` over ``(theta, theta_dot)`` with the cart at rest at the centre (and zero force), to three significant
+    digits: it is only plotted, and at full precision it would be most of a stored run."""
     theta = np.linspace(-math.pi, math.pi, n_theta)
     rate = np.linspace(-rate_max, rate_max, n_rate)
     tt, rr = np.meshgrid(theta, rate)  # (n_rate, n_theta)
@@ -192,37 +193,15 @@ def value_surface(policy: Any, n_theta: int = 73, n_rate: int = 41, rate_max: fl
     obs = np.stack([zeros, np.cos(tt), np.sin(tt), zeros, rr, zeros, zeros], axis=-1)
     with th.no_grad():
         values = policy.predict_value(obs).cpu().numpy()
-    return {"theta": theta.tolist(), "theta_dot": rate.tolist(), "V": values.tolist()}
+    return significant({"theta": theta, "theta_dot": rate, "V": values.tolist()})
 
 
 # ---- one training run ------------------------------------------------------------------------------------------------
 
 
-def run_file(runs_dir: Path, learner: str, seed: int, partial: bool = False) -> Path:
-    """A run's record: ``<learner>_seed<k>.json.gz`` (its curve and value surfaces, a fifth of their JSON's size in
-    git), or ``.partial.json`` while it runs."""
-    return runs_dir / f"{learner}_seed{seed}{'.partial.json' if partial else '.json.gz'}"
-
-
-def run_records(runs_dir: Path, learner: str) -> list[dict[str, Any]]:
-    """Every complete stored record of a learner, in seed order (a ``.json`` one written before the compression too,
-    where no ``.json.gz`` one replaces it)."""
-    done = [f for f in runs_dir.glob(f"{learner}_seed*.json*") if ".partial." not in f.name and f.suffix in (".json", ".gz")]
-    files = {f.name.removesuffix(".gz"): f for f in sorted(done, key=lambda f: f.suffix == ".gz")}  # .gz last: it wins
-    return sorted((read_json(f) for f in files.values()), key=lambda r: r["seed"])
-
-
-def package_defaults() -> dict[str, Any]:
-    """The defaults of ``DVMPC`` and ``MpcPolicy`` that a config entry may leave out (the plain values: numbers,
-    strings, None), so that a changed package default, such as the gate's, reruns the runs that relied on it. A new
-    option comes with a default that keeps the old behaviour, so a run stored before it existed stays valid
-    (:func:`stored`)."""
-    out = {}
-    for cls in (DVMPC, MpcPolicy):
-        params = inspect.signature(cls.__init__).parameters.values()
-        plain = (bool, int, float, str, type(None))
-        out[cls.__name__] = {p.name: p.default for p in params if p.default is not p.empty and isinstance(p.default, plain)}
-    return out
+def run_store(runs_dir: Path) -> RunStore:
+    """The store of this experiment's runs (and the DMC benchmark's), keyed by :func:`signature`."""
+    return RunStore(runs_dir, key_field="signature")
 
 
 def signature(learner: str, spec: dict[str, Any], env_kwargs: dict[str, Any], eval_seeds: tuple[int, ...]) -> dict:
@@ -246,7 +225,7 @@ def train_seed(learner: str, spec: dict[str, Any], seed: int, env_kwargs: dict[s
     th.set_num_threads(1)  # one process per seed on a shared machine
     eval_seeds = tuple(spec["eval_seeds"])
     sig = signature(learner, spec, env_kwargs, eval_seeds)
-    partial_path = run_file(Path(runs_dir), learner, seed, partial=True)
+    store = run_store(Path(runs_dir))
     with tempfile.TemporaryDirectory() as log_folder:  # RL Zoo's monitor files and config copy: not results
         hyperparams = entry_hyperparams(spec["algo"], spec["env_id"], spec.get("overrides", {}), env_kwargs)
         model = build_model(spec["algo"], spec["env_id"], log_folder, seed=seed, env_kwargs=env_kwargs or None,
@@ -257,8 +236,8 @@ def train_seed(learner: str, spec: dict[str, Any], seed: int, env_kwargs: dict[s
         def point(m: Any) -> dict[str, Any]:
             entry = evaluate(eval_agent(m), spec["env_id"], env_kwargs, eval_seeds, trace=True)
             done = [{k: v for k, v in p.items() if k != "theta"} for p in curve.points]
-            write_json(partial_path, {"signature": sig, "seed": seed, "complete": False,
-                                      "curve": [*done, {"steps": m.num_timesteps, **entry}]})  # fmt: skip
+            store.put(learner, sig, seed, {"seed": seed, "complete": False,
+                                           "curve": [*done, {"steps": m.num_timesteps, **entry}]}, partial=True)  # fmt: skip
             return entry
 
         curve = CurveCallback(spec["every"], point, at_start=True, timed=True)
@@ -268,14 +247,14 @@ def train_seed(learner: str, spec: dict[str, Any], seed: int, env_kwargs: dict[s
         if curve.points[-1]["steps"] != model.num_timesteps:  # the budget is not a multiple of the spacing
             curve.points.append({"steps": model.num_timesteps, **point(model), "train_s": wall - curve.eval_time})
     result = finish_run(sig, seed, model, curve, wall, untrained)
-    write_json(run_file(Path(runs_dir), learner, seed), result)
-    partial_path.unlink(missing_ok=True)
+    store.put(learner, sig, seed, result)  # and the partial record goes
     return result
 
 
 def finish_run(sig: dict, seed: int, model: Any, curve: CurveCallback, wall: float, untrained: dict | None) -> dict:
-    """A run's stored result: the curve (theta(t) kept for the last point only), times, and the value surfaces."""
-    final_theta = curve.points[-1].get("theta")
+    """A run's stored result: the curve (theta(t) kept for the last point only, to three significant digits, for its
+    plot), times, and the value surfaces."""
+    final_theta = significant(curve.points[-1].get("theta"))
     points = [{k: v for k, v in p.items() if k != "theta"} for p in curve.points]
     policy = mpc_policy(model)
     result: dict[str, Any] = {
@@ -313,45 +292,8 @@ def yardsticks(env_kwargs: dict[str, Any], eval_seeds: tuple[int, ...], runs_dir
         out[mode] = evaluate(model.policy.clone(mode), DENSE_ID, env_kwargs, eval_seeds, trace=True)
         out[mode]["eval_wall_s"] = time.perf_counter() - t0
     out["solver"] = {k: model.policy._get_constructor_parameters().get(k) for k in ("horizon", "qp_solver", "sqp_iterations")}
-    out["signature"] = {"env_kwargs": env_kwargs, "eval_seeds": list(eval_seeds)}
-    write_json(Path(runs_dir) / "yardsticks.json", out)
-    return out
-
-
-FIRST_DEFAULTS: dict[str, dict[str, Any]] = {"DVMPC": {"gate_confirm_episodes": 0}}
-"""The first defaults of options whose default has changed since: a run signed before such an option existed ran with
-its first default, not with today's."""
-
-
-def stored(path: Path, sig: dict) -> dict | None:
-    """A stored result with this signature, or ``None`` (a ``.json.gz`` record is also looked for as the ``.json`` it
-    was written as before the compression)."""
-    if not path.exists() and path.name.endswith(".json.gz"):
-        path = path.with_suffix("")
-    if not path.exists():
-        return None
-    data = read_json(path)
-    ran_with = _with_first_defaults(data.get("signature"))
-    return data if ran_with == _as_stored(json.loads(json.dumps(jsonable(sig))), ran_with) else None
-
-
-def _as_stored(sig: dict[str, Any], stored_sig: Any) -> dict[str, Any]:
-    """``sig`` without the package defaults that ``stored_sig`` does not name: an option added since a run was stored
-    has, by the package's rule for new options, the default that keeps the behaviour the run was made with (unless
-    that default has changed since, :data:`FIRST_DEFAULTS`, which :func:`stored` fills in first)."""
-    if not isinstance(stored_sig, dict) or "defaults" not in sig or not isinstance(stored_sig.get("defaults"), dict):
-        return sig
-    known = stored_sig["defaults"]
-    defaults = {cls: {k: v for k, v in values.items() if k in known.get(cls, {})} for cls, values in sig["defaults"].items()}
-    return {**sig, "defaults": defaults}
-
-
-def _with_first_defaults(stored_sig: Any) -> Any:
-    """``stored_sig`` with the :data:`FIRST_DEFAULTS` it does not name: what a run signed before them ran with."""
-    if not isinstance(stored_sig, dict) or not isinstance(stored_sig.get("defaults"), dict):
-        return stored_sig
-    defaults = {cls: {**FIRST_DEFAULTS.get(cls, {}), **values} for cls, values in stored_sig["defaults"].items()}
-    return {**stored_sig, "defaults": defaults}
+    run_store(Path(runs_dir)).put(YARDSTICKS, yard_signature(env_kwargs, eval_seeds), None, out)
+    return {**out, "signature": yard_signature(env_kwargs, eval_seeds)}
 
 
 # ---- summary ---------------------------------------------------------------------------------------------------------
@@ -476,7 +418,7 @@ def plot_curves(all_runs: dict[str, list[dict[str, Any]]], folder: Path) -> None
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(folder / "success_curves.png", dpi=120)
+    save_figure(fig, folder / "success_curves.png", 120)
     plt.close(fig)
 
 
@@ -492,7 +434,7 @@ def plot_value_surface(run: dict[str, Any], name: str, folder: Path) -> None:
         ax.set_ylabel("theta_dot (rad/s)")
         ax.set_title(f"{name} seed {run['seed']}: {label} V at x = x_dot = 0")
     fig.tight_layout()
-    fig.savefig(folder / f"value_surface_{name}.png", dpi=120)
+    save_figure(fig, folder / f"value_surface_{name}.png", 120)
     plt.close(fig)
 
 
@@ -510,7 +452,7 @@ def plot_traces(traces: dict[str, list[float]], folder: Path) -> None:
     ax.set_title(f"evaluation start reset(seed={EVAL_SEEDS[0]}), final agents of seed 0")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(folder / "theta_traces.png", dpi=120)
+    save_figure(fig, folder / "theta_traces.png", 120)
     plt.close(fig)
 
 
@@ -528,6 +470,8 @@ def plot_all(all_runs: dict[str, list[dict[str, Any]]], yard: dict[str, Any] | N
 # ---- main ------------------------------------------------------------------------------------------------------------
 
 
+YARDSTICKS = "yardsticks"
+"""The yardsticks' run name in the store (one record, no seed)."""
 Pending = tuple[dict[str, dict[int, dict]], dict[tuple[str, int], Task], Task | None]
 """What :func:`pending` returns: the stored results, the missing seeds' tasks, the yardsticks' task."""
 
@@ -543,22 +487,22 @@ def pending(specs: dict[str, Any], learners: list[str], runs_dir: Path, env_kwar
     and the calls that make the missing ones: a :class:`~dvmpc_experiments.scheduler.Task` of :func:`train_seed` per
     missing seed, costed by its env steps as the UGV's runs are (``runs.STEP_COST``), and of :func:`yardsticks` if
     they are not stored (``None`` otherwise, and with ``no_train``)."""
-    eval_seeds = specs["eval_seeds"]
+    eval_seeds, store = specs["eval_seeds"], run_store(runs_dir)
     results: dict[str, dict[int, dict]] = {name: {} for name in learners}
     tasks: dict[tuple[str, int], Task] = {}
     for name in learners:
         sig = signature(name, specs[name], env_kwargs, eval_seeds)
         for seed in range(specs[name]["seeds"]):
-            done = stored(run_file(runs_dir, name, seed), sig)
+            done = store.get(name, sig, seed)
             if done is None and no_train:
-                done = stored(run_file(runs_dir, name, seed, partial=True), sig)
+                done = store.get(name, sig, seed, partial=True)
             if done is not None:
                 results[name][seed] = done
             elif not no_train:
                 spec = {**specs[name], "eval_seeds": eval_seeds}
                 cost = spec["budget"] * STEP_COST[spec["algo"]]
                 tasks[(name, seed)] = Task(cost, train_seed, (name, spec, seed, env_kwargs, str(runs_dir)))
-    yard = stored(runs_dir / "yardsticks.json", yard_signature(env_kwargs, eval_seeds))
+    yard = store.get(YARDSTICKS, yard_signature(env_kwargs, eval_seeds))
     yard_task = None if (yard is not None or no_train) else Task(0.0, yardsticks, (env_kwargs, eval_seeds, str(runs_dir)))
     return results, tasks, yard_task
 
@@ -573,7 +517,7 @@ def run_learners(specs: dict[str, Any], learners: list[str], runs_dir: Path, env
     for (name, seed), result in zip(tasks, made, strict=False):
         results[name][seed] = result
         print(f"  cartpole {name} seed {seed}: final success {result['final']['success']:.0%}", flush=True)
-    yard = made[-1] if yard_task else stored(runs_dir / "yardsticks.json", yard_signature(env_kwargs, specs["eval_seeds"]))
+    yard = made[-1] if yard_task else run_store(runs_dir).get(YARDSTICKS, yard_signature(env_kwargs, specs["eval_seeds"]))
     return {name: [r[s] for s in sorted(r)] for name, r in results.items() if r}, yard
 
 
@@ -629,7 +573,8 @@ def experiment(out: Path, quick: bool = False, seeds: int | None = None, schedul
     config = {"eval_seeds": list(specs["eval_seeds"]), "env_kwargs": env_kwargs, "learners": {n: specs[n] for n in all_runs},
               "thresholds": list(THRESHOLDS), "quick": quick}  # fmt: skip
     # The per-seed records (curves, value surfaces) stay in their own files; the JSON names them rather than copy them.
-    run_names = {name: [run_file(runs_dir, name, r["seed"]).relative_to(folder).as_posix() for r in runs]
+    store = run_store(runs_dir)
+    run_names = {name: [_stored_path(store, name, r).relative_to(folder).as_posix() for r in runs]
                  for name, runs in all_runs.items()}  # fmt: skip
     summary = {"config": config, "learners": summaries, "ratios": ratios, "yardsticks": yard, "runs": run_names,
                "training_runs": run_cost(all_runs, scheduler.workers)}  # fmt: skip
@@ -637,6 +582,15 @@ def experiment(out: Path, quick: bool = False, seeds: int | None = None, schedul
     if all_runs:
         plot_all(all_runs, yard, folder)
     return summary
+
+
+def _stored_path(store: RunStore, name: str, record: dict[str, Any]) -> Path:
+    """The file a run's record was read from (its complete record, else its partial one)."""
+    sig, seed = record["signature"], record["seed"]
+    path = store.locate(name, sig, seed) or store.locate(name, sig, seed, partial=True)
+    if path is None:
+        raise FileNotFoundError(f"run {name!r} seed {seed} is not in the store {store.root}")
+    return path
 
 
 def run_cost(all_runs: dict[str, list[dict[str, Any]]], workers: int) -> dict[str, float]:

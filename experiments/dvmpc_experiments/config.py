@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from dvmpc_experiments.scheduler import Scheduler
+from dvmpc_experiments.store import package_defaults
 
 TAUS: tuple[float, ...] = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 """The turning lags of the model-mismatch experiment, in s (the MPC's model always assumes tau = 0)."""
@@ -128,7 +129,8 @@ class Config:
     train_tau: float = TRAIN_TAU
 
     def key(self, run: str) -> dict[str, Any]:
-        """What a run's result depends on (a stored run is reused only if its key is this one)."""
+        """What a run's result depends on, the package's defaults included: a run's key in the run store
+        (:mod:`~dvmpc_experiments.store`), where a changed key is a new run."""
         spec = self.runs[run]
         return {
             "algo": spec.algo,
@@ -140,6 +142,7 @@ class Config:
             "n_spread": self.n_spread,
             "env_kwargs": {**self.env_kwargs, **dict(spec.env_kwargs)},
             "tau": self.train_tau,
+            "defaults": package_defaults(),
         }
 
     def scheduler(self) -> Scheduler:

@@ -18,7 +18,7 @@ import torch as th
 from dvmpc_experiments import plotting
 from dvmpc_experiments.config import MODEL_FREE, Config
 from dvmpc_experiments.evaluation import EVAL_PATHS, TRACKING_KEYS, EvalEpisode, drive, episode_summary
-from dvmpc_experiments.report import mean_std, table, write
+from dvmpc_experiments.report import mean_std, significant, table, write
 from dvmpc_experiments.runs import load_agent, parallel, seeds_of, stored_run
 
 NAME = "paths"
@@ -61,14 +61,15 @@ def evaluate_seed(out: Path, cfg: Config, name: str, seed: int) -> dict[str, dic
 
 
 def summarise(evals: dict[str, list[dict[str, dict[str, Any]]]], finals: dict[str, float]) -> dict[str, Any]:
-    """Per controller and path: the metrics per seed, episodes off the track, and seed 0's traces."""
+    """Per controller and path: the metrics per seed, episodes off the track, and seed 0's traces (to four significant
+    digits, for their plot)."""
     controllers: dict[str, Any] = {}
     for name, seeds in evals.items():
         controllers[name] = {
             path: {
                 **{m: [s[path][m] for s in seeds] for m in METRICS},
                 "off_track": sum(s[path]["terminated"] for s in seeds),
-                "traces": {k: seeds[0][path][k] for k in ("progress", "cumulative_reward", "y_e")},
+                "traces": significant({k: seeds[0][path][k] for k in ("progress", "cumulative_reward", "y_e")}, 4),
             }
             for path in EVAL_PATHS
         }

@@ -13,6 +13,7 @@ import numpy as np
 import torch as th
 
 from dvmpc_experiments.evaluation import BOX, EVAL_PATHS
+from dvmpc_experiments.report import save_figure
 
 _COLORS: dict[str, str] = {
     "naive": "tab:red",
@@ -49,7 +50,7 @@ def pyplot() -> Any:
 
 def _save(fig: Any, out_file: Path, dpi: int = 110) -> None:
     fig.tight_layout()
-    fig.savefig(out_file, dpi=dpi)
+    save_figure(fig, out_file, dpi)
     pyplot().close(fig)
 
 

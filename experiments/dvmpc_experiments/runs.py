@@ -3,13 +3,14 @@
 A run (:class:`~dvmpc_experiments.config.RunSpec`) trains one seed of DVMPC (the package's defaults, TDMPC roll-outs on
 the dense reward, DMPC roll-outs on the sparse one) or of a model-free baseline (SB3, built by RL Zoo's
 ``ExperimentManager`` from the packaged config ``zoo_configs/<algo>.yml``), on random paths at the training tau, with a
-learning curve on the evaluation set. Every seed is stored under ``OUT/runs/`` (the model, and a JSON record with its
-curve and key), and a stored seed whose key matches is reused: an interrupted reproduction resumes where it stopped.
+learning curve on the evaluation set. Every seed is stored in the run store ``OUT/runs/``
+(:class:`~dvmpc_experiments.store.RunStore`: the model, and a record with its curve, keyed by the run's
+:meth:`~dvmpc_experiments.config.Config.key`), and a stored seed is reused: an interrupted reproduction resumes where it
+stopped, and a changed run is a new one.
 """
 
 from __future__ import annotations
 
-import json
 import pickle
 import time
 from collections.abc import Callable, Sequence
@@ -27,7 +28,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
 from dvmpc_experiments.config import CONTROLLERS, Config, RunSpec
 from dvmpc_experiments.evaluation import ENV_IDS, EnvWrapper, baseline_policy, eval_episodes, evaluate, oracle_policy
+from dvmpc_experiments.report import read_json
 from dvmpc_experiments.scheduler import Task
+from dvmpc_experiments.store import RunStore
 from sb3_dvmpc import DVMPC, zoo
 from sb3_dvmpc.evaluation import CurveCallback
 
@@ -99,12 +102,23 @@ def agent_of(name: str, model: Any = None, statistics: bytes | None = None, tau:
     return Agent(model, normalized_env(statistics) if statistics is not None else None)
 
 
-def run_files(out: Path, run: str, seed: int) -> dict[str, Path]:
+def store_of(out: Path) -> RunStore:
+    """The store of the UGV's runs: ``OUT/runs/``, keyed by :meth:`~dvmpc_experiments.config.Config.key`."""
+    return RunStore(out / "runs")
+
+
+def run_files(out: Path, cfg: Config, run: str, seed: int) -> dict[str, Path]:
     """The stored files of one seed of a run: its record, its model, the observation statistics and (model-free runs)
-    RL Zoo's log folder."""
-    base = out / "runs" / f"{run}_seed{seed}"
-    return {"record": base.with_suffix(".json"), "model": base.with_suffix(".zip"), "statistics": base.with_suffix(".pkl"),
-            "zoo_logs": base.with_name(base.name + "_zoo")}  # fmt: skip
+    RL Zoo's log folder, beside one another in the store (those of a record stored before the digests beside it)."""
+    store, key = store_of(out), cfg.key(run)
+    found = store.locate(run, key, seed)
+    if found is not None and found != store.path(run, key, seed):  # stored before the digests: <run>_seed<k>.json
+        base = found.with_name(found.name.split(".json")[0])
+        files = {suffix: base.with_name(base.name + suffix) for suffix in (".zip", ".pkl", "_zoo")}
+    else:
+        files = {suffix: store.beside(run, key, seed, suffix) for suffix in (".zip", ".pkl", "_zoo")}
+    return {"record": found or store.path(run, key, seed), "model": files[".zip"], "statistics": files[".pkl"],
+            "zoo_logs": files["_zoo"]}  # fmt: skip
 
 
 def load_agent(out: Path, cfg: Config, name: str, seed: int, tau: float | None = None) -> Agent:
@@ -113,7 +127,7 @@ def load_agent(out: Path, cfg: Config, name: str, seed: int, tau: float | None =
     run = CONTROLLERS[name].run
     if run is None:
         return agent_of(name, tau=cfg.train_tau if tau is None else tau)
-    files = run_files(out, run, seed)
+    files = run_files(out, cfg, run, seed)
     algo = cfg.runs[run].algo
     model_class = DVMPC if algo == "dvmpc" else MODEL_FREE_CLASSES[algo]
     model = model_class.load(files["model"], device="cpu")
@@ -157,12 +171,8 @@ def curve_point(model: Any, spec: RunSpec, cfg: Config) -> dict[str, Any]:
 
 
 def stored_run(out: Path, cfg: Config, run: str, seed: int) -> dict[str, Any] | None:
-    """The stored record of a run's seed if it was made with this configuration (else None: train it again)."""
-    path = run_files(out, run, seed)["record"]
-    if not path.exists():
-        return None
-    record = json.loads(path.read_text())
-    return record if record.get("key") == cfg.key(run) else None
+    """The stored record of a run's seed if it was made with this configuration (else None: train it)."""
+    return store_of(out).get(run, cfg.key(run), seed)
 
 
 def curve_arrays(records: list[dict[str, Any]], controller: str) -> dict[str, Any]:
@@ -194,7 +204,7 @@ def train_run(out: Path, cfg: Config, run: str, seed: int) -> dict[str, Any]:
         return stored
     th.set_num_threads(1)  # one process per seed, one core each
     spec = cfg.runs[run]
-    files = run_files(out, run, seed)
+    files = run_files(out, cfg, run, seed)
     model = _make_model(cfg, spec, seed, files["zoo_logs"])
     curve = CurveCallback(spec.eval_every, lambda m: curve_point(m, spec, cfg), at_start=True, timed=True)
     t0 = time.perf_counter()
@@ -205,10 +215,10 @@ def train_run(out: Path, cfg: Config, run: str, seed: int) -> dict[str, Any]:
     statistics = _statistics(model)
     if statistics is not None:
         files["statistics"].write_bytes(statistics)
-    record = {"key": cfg.key(run), "run": run, "seed": seed, "train_s": train_s, "env_steps": int(model.num_timesteps),
+    record = {"run": run, "seed": seed, "train_s": train_s, "env_steps": int(model.num_timesteps),
               "eval_s": curve.eval_time, "curve": curve.points}  # fmt: skip
-    files["record"].write_text(json.dumps(record, indent=1))  # written last: a record means a complete run
-    return record
+    path = store_of(out).put(run, cfg.key(run), seed, record)  # written last: a record means a complete run
+    return read_json(path)
 
 
 def schedule_seconds(records: dict[str, list[dict[str, Any]]], workers: int) -> dict[str, float]:

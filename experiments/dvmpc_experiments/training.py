@@ -62,6 +62,6 @@ def run(out: Path, cfg: Config) -> dict[str, Any]:
     summary = summarise(out, cfg)
     folder = write(out, NAME, summary, markdown(summary))
     plotting.plot_training(summary, folder / f"{NAME}.png")
-    models = {f"{CURVES[run]} (seed 0)": DVMPC.load(run_files(out, run, 0)["model"], device="cpu") for run in RUNS}
+    models = {f"{CURVES[run]} (seed 0)": DVMPC.load(run_files(out, cfg, run, 0)["model"], device="cpu") for run in RUNS}
     plotting.plot_value_surfaces(models, folder / "value_surfaces.png")
     return summary

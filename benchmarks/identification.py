@@ -5,7 +5,8 @@ model carries the lag, its time constant declared with the prior 0 (the nominal 
 also a wrong prior (1 s against 0 at ``tau = 1.0``). The identified ``tau`` is read at every identification update
 (every 250 env steps). Printed and merged into ``benchmarks/results/identification.json`` under ``--tag``: per true
 ``tau`` and seed the identified value after ``--steps`` env steps, its relative error, the first step from which it
-stays within 10%, and the updates by status.
+stays within 10%, and the updates by status; each (tau, seed) is a run of the run store ``--store``
+(:class:`~dvmpc_experiments.store.RunStore`), reused when stored with the same settings.
 
 Whether the identified model then controls better is :mod:`benchmarks.learning`'s question (its tables have the
 oracle, Naive and Expert with the true lag): ``python benchmarks/learning.py target1 --env model_turn_lag=True``.
@@ -19,7 +20,6 @@ Example::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -33,9 +33,13 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from dvmpc_experiments import scheduler
 from dvmpc_experiments.evaluation import ENV_IDS
+from dvmpc_experiments.report import write_tagged
+from dvmpc_experiments.store import RunStore, package_defaults
 from sb3_dvmpc import DVMPC
 
 RESULTS = Path(__file__).resolve().parent / "results" / "identification.json"
+STORE = Path(__file__).resolve().parent / "results" / "runs"
+"""The default run store of the benchmarks (not committed: ``identification_runs.jsonl.gz`` keeps the records)."""
 WITHIN = 0.1
 """The relative error the benchmark asks for (the issue's 10%)."""
 
@@ -54,7 +58,12 @@ class ParameterTrace(BaseCallback):
         return True
 
 
-def run(tau: float, seed: int, steps: int) -> dict[str, Any]:
+def run_key(tau: float, steps: int) -> dict[str, Any]:
+    """What a seed's result depends on: the plant's lag, the budget and the package's defaults."""
+    return {"tau": tau, "steps": steps, "defaults": package_defaults()}
+
+
+def run_seed(tau: float, steps: int, seed: int) -> dict[str, Any]:
     """One seed at one true lag: the identified lag's trace and the updates by status."""
     th.set_num_threads(1)
     env = gym.make(ENV_IDS["dense"], path="random", turn_time_constant=tau, model_turn_lag=True)
@@ -103,11 +112,14 @@ def main(argv: list[str] | None = None) -> None:
     scheduler.add_arguments(parser)
     parser.add_argument("--tag", default="default")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--store", type=Path, default=STORE, help="the run store (a stored seed of these settings is reused)")
     args = parser.parse_args(argv)
-    jobs = [(tau, seed, args.steps) for tau in args.taus for seed in range(args.seeds)]
+    store = RunStore(args.store)
     t0 = time.perf_counter()
-    with scheduler.from_args(args) as pool:
-        runs = pool.map(run, jobs)
+    with scheduler.from_args(args) as pool:  # every (tau, seed) submitted, then waited for
+        futures = [store.submit(pool, "identification", run_key(tau, args.steps), seed, run_seed, tau, args.steps)
+                   for tau in args.taus for seed in range(args.seeds)]  # fmt: skip
+        runs = [f.result() for f in futures]
     summary = summarise(runs)
     print(f"\n== identification {args.tag}: {args.steps} env steps, {args.seeds} seeds, prior tau = 0")
     print(f"{'true tau':>9}{'identified (per seed)':>44}{'max error':>11}{'within 10% from step (per seed)':>36}")
@@ -117,10 +129,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"   wall {time.perf_counter() - t0:.0f} s with {args.workers} workers (load {os.getloadavg()[0]:.1f})")
     command = " ".join(["python benchmarks/identification.py", *(argv if argv is not None else sys.argv[1:])])
     config = {"taus": args.taus, "seeds": args.seeds, "steps": args.steps, "command": command}
-    data = json.loads(args.out.read_text()) if args.out.exists() else {}
-    data[args.tag] = {"config": config, "summary": summary, "runs": runs}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(data, indent=1))
+    write_tagged(args.out, args.tag, {"config": config, "summary": summary, "runs": runs})
 
 
 if __name__ == "__main__":

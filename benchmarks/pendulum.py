@@ -9,7 +9,9 @@ DMPC copy; the start also scores Naive (the same MPC with the reward as its only
 (``value_input_goal``) or the reward's residuals (``reward_residuals``). SAC runs RL Zoo's own tuned Pendulum-v1
 entry (``rl_zoo3/hyperparams/sac.yml``: 20,000 steps, learning rate 1e-3), scored on the same starts.
 
-Writes ``benchmarks/results/pendulum.json`` and ``.md``; prints the table. One process per run, ``--workers`` at once::
+Writes ``benchmarks/results/pendulum.json`` and ``.md``; prints the table. One process per run, ``--workers`` at once;
+each run is a record of the run store ``--store`` (:class:`~dvmpc_experiments.store.RunStore`, keyed by the README's
+model as run, the budget and the package's defaults), reused when stored with the same settings::
 
     python benchmarks/pendulum.py                 # 5 seeds of each DVMPC variant, 3 of SAC
     python benchmarks/pendulum.py --seeds 1 --sac-seeds 0 --steps 1000     # a quick look
@@ -34,6 +36,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from dvmpc_experiments import scheduler
 from dvmpc_experiments.report import jsonable, table
 from dvmpc_experiments.sample_efficiency import worst_drop
+from dvmpc_experiments.store import RunStore, package_defaults
 from sb3_dvmpc import DVMPC
 from sb3_dvmpc.evaluation import CurveCallback
 from sb3_dvmpc.zoo import build_model
@@ -47,8 +50,8 @@ VARIANTS: tuple[str, ...] = ("default", "no_goal_hint", "no_residuals")
 """``default`` is the README's model; the others drop one optional member."""
 
 
-def readme_definitions(variant: str = "default") -> dict[str, Any]:
-    """The README block's definitions (its model and env classes) as a namespace, with ``variant``'s member removed."""
+def readme_code(variant: str = "default") -> str:
+    """The README block's definitions (its model and env classes), with ``variant``'s member removed."""
     text = (ROOT / "README.md").read_text()
     section = text.split("\n## Bring your own robot", 1)[1]
     code = section.split("```python\n", 1)[1].split("```\n", 1)[0]
@@ -57,8 +60,13 @@ def readme_definitions(variant: str = "default") -> dict[str, Any]:
         code = code.replace("    value_input_goal = ", "    _unused_goal = ")
     elif variant == "no_residuals":  # the reward keeps its value; the model stops offering the least-squares form
         code = code.replace("def reward_residuals(", "def _rho(").replace("self.reward_residuals(", "self._rho(")
+    return code
+
+
+def readme_definitions(variant: str = "default") -> dict[str, Any]:
+    """:func:`readme_code` run, as a namespace."""
     namespace: dict[str, Any] = {}
-    exec(compile(code, "README.md (Bring your own robot)", "exec"), namespace)  # noqa: S102 (our own README)
+    exec(compile(readme_code(variant), "README.md (Bring your own robot)", "exec"), namespace)  # noqa: S102 (our README)
     return namespace
 
 
@@ -77,7 +85,13 @@ def score(agent: Any) -> float:
     return float(mean)
 
 
-def run_dvmpc(variant: str, seed: int, steps: int) -> dict[str, Any]:
+def dvmpc_key(variant: str, steps: int) -> dict[str, Any]:
+    """What a DVMPC run depends on: the README's model as the variant runs it, the budget, the package's defaults."""
+    return {"variant": variant, "steps": steps, "horizon": HORIZON, "model": readme_code(variant),
+            "defaults": package_defaults()}  # fmt: skip
+
+
+def run_dvmpc(variant: str, steps: int, seed: int) -> dict[str, Any]:
     """One DVMPC run: the README's settings, scored every 1,000 steps (TDMPC, and DMPC as a copy)."""
     th.set_num_threads(1)
     register(variant)
@@ -104,7 +118,13 @@ def sac_budget() -> int:
     return int(float(yaml.safe_load(sac_conf().read_text())["Pendulum-v1"]["n_timesteps"]))
 
 
-def run_sac(seed: int, every: int) -> dict[str, Any]:
+def sac_key(every: int) -> dict[str, Any]:
+    """What a SAC run depends on: RL Zoo's entry, the README's env (its reward), the curve's spacing."""
+    entry = yaml.safe_load(sac_conf().read_text())["Pendulum-v1"]
+    return {"entry": entry, "budget": sac_budget(), "every": every, "env": readme_code()}
+
+
+def run_sac(every: int, seed: int) -> dict[str, Any]:
     """RL Zoo's SAC entry for Pendulum-v1 (built by RL Zoo itself), scored every ``every`` steps."""
     th.set_num_threads(1)
     register()
@@ -162,11 +182,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     scheduler.add_arguments(parser)
     parser.add_argument("--out", type=Path, default=RESULTS / "pendulum.json")
+    parser.add_argument("--store", type=Path, default=RESULTS / "runs", help="the run store (stored seeds are reused)")
     args = parser.parse_args(argv)
     t0, load = time.perf_counter(), os.getloadavg()[0]
-    with scheduler.from_args(args) as pool:
-        jobs = [pool.submit(run_sac, seed, 2000) for seed in range(args.sac_seeds)]
-        jobs += [pool.submit(run_dvmpc, v, seed, args.steps) for v in args.variants for seed in range(args.seeds)]
+    store = RunStore(args.store)
+    with scheduler.from_args(args) as pool:  # SAC first: the longest runs
+        jobs = [store.submit(pool, "pendulum_sac", sac_key(2000), seed, run_sac, 2000) for seed in range(args.sac_seeds)]
+        jobs += [store.submit(pool, f"pendulum_{v}", dvmpc_key(v, args.steps), seed, run_dvmpc, v, args.steps)
+                 for v in args.variants for seed in range(args.seeds)]  # fmt: skip
         runs = [job.result() for job in jobs]
     summary = summarise(runs)
     text = markdown(summary)

@@ -188,21 +188,36 @@ class RunStore:
             out.append(read_json((keyed or sorted(legacy, key=lambda p: p.suffix != ".gz"))[0]))
         return out
 
+    def submit(self, pool: Scheduler, name: str, key: Any, seed: int, fn: Callable[..., dict[str, Any]], *args: Any,
+               fresh: bool = False) -> Any:  # fmt: skip
+        """This run's record without its key, as a future (``result()``): the stored record, or else (and with
+        ``fresh``) ``fn(*args, seed)`` started on the scheduler and stored as it ends. Submit a batch's runs first,
+        then wait for them, so that the scheduler keeps every worker busy."""
+        stored = None if fresh else self.get(name, key, seed)
+        if stored is not None:
+            return _Stored({k: v for k, v in stored.items() if k != self.key_field})
+        return pool.submit(_run_and_put, self, name, key, seed, fn, args)
+
     def run(self, pool: Scheduler, name: str, key: Any, seeds: Iterable[int], fn: Callable[..., dict[str, Any]],
             *args: Any, fresh: bool = False) -> list[dict[str, Any]]:  # fmt: skip
-        """Every seed's record, in the order of ``seeds``: the stored ones as they are, and ``fn(*args, seed)`` on the
-        scheduler for the others, each stored as it ends (``fresh``: every seed run again and stored anew). The
-        records come back without their key."""
-        seeds = list(seeds)
-        stored = {} if fresh else {seed: self.get(name, key, seed) for seed in seeds}
-        missing = [seed for seed in seeds if stored.get(seed) is None]
-        futures = {seed: pool.submit(_run_and_put, self, name, key, seed, fn, args) for seed in missing}
-        records = [futures[seed].result() if seed in futures else stored[seed] for seed in seeds]
-        return [{k: v for k, v in r.items() if k != self.key_field} for r in records]
+        """Every seed's record, in the order of ``seeds`` (see :meth:`submit`): the stored ones as they are, and
+        ``fn(*args, seed)`` on the scheduler for the others, each stored as it ends."""
+        futures = [self.submit(pool, name, key, seed, fn, *args, fresh=fresh) for seed in seeds]
+        return [f.result() for f in futures]
+
+
+class _Stored:
+    """A stored record behind the future method that :meth:`RunStore.submit`'s callers use."""
+
+    def __init__(self, record: dict[str, Any]) -> None:
+        self._record = record
+
+    def result(self) -> dict[str, Any]:
+        return self._record
 
 
 def _run_and_put(store: RunStore, name: str, key: Any, seed: int, fn: Callable[..., dict[str, Any]], args: tuple) -> dict:
-    """``fn(*args, seed)``, stored under ``key``: one task of :meth:`RunStore.run`."""
+    """``fn(*args, seed)``, stored under ``key``: one task of :meth:`RunStore.submit`."""
     record = fn(*args, seed)
     store.put(name, key, seed, record)
     return record

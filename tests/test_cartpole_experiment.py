@@ -92,8 +92,10 @@ def test_a_variant_replaces_hyperparameters_and_merges_policy_kwargs() -> None:
     text = 'dmpc_sparse_n10:dmpc_sparse:{"policy_kwargs": {"horizon": 10}, "gate_every": 2000, "budget": 100}'
     name = add_variant(specs, text)
     spec = specs[name]
-    assert spec["budget"] == 100 and spec["overrides"] == {"policy_kwargs": {"horizon": 10}, "gate_every": 2000}
-    hyper = entry_hyperparams("dvmpc", spec["env_id"], spec["overrides"], {})
+    assert spec.budget == 100 and spec.overrides == {"policy_kwargs": {"horizon": 10}, "gate_every": 2000}
+    assert specs["dmpc_sparse"].overrides == {} and "overrides" not in specs["dmpc_sparse"].as_dict()  # base unchanged
+    assert spec.as_dict() == {**specs["dmpc_sparse"].as_dict(), "budget": 100, "overrides": spec.overrides}
+    hyper = entry_hyperparams("dvmpc", spec.env_id, spec.overrides, {})
     assert hyper["gate_every"] == 2000
     # The entry's own policy_kwargs stay, the horizon is replaced.
     assert hyper["policy_kwargs"]["horizon"] == 10 and hyper["policy_kwargs"]["mode"] == "dmpc"

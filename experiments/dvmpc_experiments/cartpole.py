@@ -37,6 +37,7 @@ import json
 import math
 import tempfile
 import time
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -75,6 +76,25 @@ SAC_CAP = 200_000
 """SAC's budget is 10x DVMPC's dense budget, at most this."""
 
 
+@dataclass(frozen=True)
+class LearnerSpec:
+    """One learner, trained once per seed: the algorithm and its packaged zoo entry's env, the budget in env steps, the
+    curve's spacing, the default number of seeds, and hyperparameters replacing the entry's (a variant's, see
+    :func:`entry_hyperparams`)."""
+
+    algo: str
+    env_id: str
+    budget: int
+    every: int
+    seeds: int
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The spec as the report writes it (overrides only where there are any)."""
+        out = asdict(self)
+        return out if self.overrides else {k: v for k, v in out.items() if k != "overrides"}
+
+
 def config_entry(algo: str, env_id: str) -> dict[str, Any]:
     """The packaged config's entry of an env id (``module:`` prefix allowed)."""
     entries = yaml.safe_load(Path(config_path(algo) or "").read_text())
@@ -106,7 +126,7 @@ def entry_hyperparams(algo: str, env_id: str, overrides: dict[str, Any], env_kwa
     return out
 
 
-def add_variant(specs: dict[str, dict[str, Any]], text: str) -> str:
+def add_variant(specs: dict[str, LearnerSpec], text: str) -> str:
     """Add a learner ``NAME`` from ``"NAME:BASE:JSON"``: learner ``BASE`` with the JSON's hyperparameters replacing its
     config entry's (``"budget"`` and ``"every"`` set the run's own; ``"policy_kwargs"`` is merged, see
     :func:`entry_hyperparams`). Returns the name."""
@@ -114,25 +134,24 @@ def add_variant(specs: dict[str, dict[str, Any]], text: str) -> str:
     if base not in specs or not name or name in specs:
         raise SystemExit(f"--variant {text!r}: NAME:BASE:JSON with a new NAME and BASE one of {sorted(specs)}")
     overrides = json.loads(raw or "{}")
-    spec = {**specs[base], **{k: overrides.pop(k) for k in ("budget", "every", "seeds") if k in overrides}}
-    specs[name] = {**spec, "overrides": overrides}
+    sizes = {k: overrides.pop(k) for k in ("budget", "every", "seeds") if k in overrides}
+    specs[name] = replace(specs[base], **sizes, overrides=overrides)
     return name
 
 
-def learner_specs(quick: bool) -> dict[str, dict[str, Any]]:
+def learner_specs(quick: bool) -> dict[str, LearnerSpec]:
     """Every learner's algorithm, env, budget, curve spacing and default seeds (``quick``: a smoke-test size)."""
     dense_budget = config_budget("dvmpc", DENSE_ID)
     sac_budget = min(10 * dense_budget, SAC_CAP)
     specs = {
-        "dvmpc_dense": {"algo": "dvmpc", "env_id": DENSE_ID, "budget": dense_budget, "every": 1000, "seeds": 5},
-        "dmpc_sparse": {"algo": "dvmpc", "env_id": SPARSE_ID, "budget": config_budget("dvmpc", SPARSE_ID),
-                        "every": 2000, "seeds": 5},
-        "sac_dense": {"algo": "sac", "env_id": DENSE_ID, "budget": sac_budget, "every": 10_000, "seeds": 3},
-        "sac_sparse": {"algo": "sac", "env_id": SPARSE_ID, "budget": sac_budget, "every": 10_000, "seeds": 3},
-    }  # fmt: skip
+        "dvmpc_dense": LearnerSpec("dvmpc", DENSE_ID, dense_budget, 1000, 5),
+        "dmpc_sparse": LearnerSpec("dvmpc", SPARSE_ID, config_budget("dvmpc", SPARSE_ID), 2000, 5),
+        "sac_dense": LearnerSpec("sac", DENSE_ID, sac_budget, 10_000, 3),
+        "sac_sparse": LearnerSpec("sac", SPARSE_ID, sac_budget, 10_000, 3),
+    }
     if quick:  # a few hundred steps, two curve points; SAC collects in chunks of train_freq = 8, so multiples of 8
-        for spec in specs.values():
-            spec.update(budget=320 if spec["algo"] == "sac" else 400, every=160 if spec["algo"] == "sac" else 200, seeds=1)
+        specs = {name: replace(spec, budget=320, every=160, seeds=1) if spec.algo == "sac" else
+                 replace(spec, budget=400, every=200, seeds=1) for name, spec in specs.items()}  # fmt: skip
     return specs
 
 
@@ -204,45 +223,46 @@ def run_store(runs_dir: Path) -> RunStore:
     return RunStore(runs_dir, key_field="signature")
 
 
-def signature(learner: str, spec: dict[str, Any], env_kwargs: dict[str, Any], eval_seeds: tuple[int, ...]) -> dict:
+def signature(learner: str, spec: LearnerSpec, env_kwargs: dict[str, Any], eval_seeds: tuple[int, ...]) -> dict:
     """What a stored run must match to be reused: the learner, its budget, curve, env and evaluation starts, the
     config entry it was built from (so that a changed config reruns it) and, for DVMPC, the prediction model it plans
     with and the package's defaults (so that a changed model or package default, such as the value input or the
     gate, reruns it too)."""
-    entry = config_entry(spec["algo"], spec["env_id"])
-    sig = {"learner": learner, "budget": spec["budget"], "every": spec["every"], "env_kwargs": env_kwargs,
+    entry = config_entry(spec.algo, spec.env_id)
+    sig = {"learner": learner, "budget": spec.budget, "every": spec.every, "env_kwargs": env_kwargs,
            "eval_seeds": list(eval_seeds), "config_entry": entry}  # fmt: skip
-    if spec["algo"] == "dvmpc":
-        model = entry_hyperparams(spec["algo"], spec["env_id"], spec.get("overrides", {}), env_kwargs).get(
-            "policy_kwargs", {}).get("prediction_model") or gym.make(spec["env_id"], **env_kwargs).unwrapped.prediction_model()
+    if spec.algo == "dvmpc":
+        model = entry_hyperparams(spec.algo, spec.env_id, spec.overrides, env_kwargs).get(
+            "policy_kwargs", {}).get("prediction_model") or gym.make(spec.env_id, **env_kwargs).unwrapped.prediction_model()
         sig["prediction_model"] = repr(model)
         sig["defaults"] = package_defaults()
-    return {**sig, "overrides": spec["overrides"]} if spec.get("overrides") else sig
+    return {**sig, "overrides": spec.overrides} if spec.overrides else sig
 
 
-def train_seed(learner: str, spec: dict[str, Any], seed: int, env_kwargs: dict[str, Any], runs_dir: str) -> dict:
-    """Train one seed with a success curve, store the result in ``runs_dir`` and return it."""
+def train_seed(learner: str, spec: LearnerSpec, seed: int, env_kwargs: dict[str, Any], runs_dir: str,
+               eval_seeds: tuple[int, ...]) -> dict:  # fmt: skip
+    """Train one seed with a success curve on the starts of ``eval_seeds``, store the result in ``runs_dir`` and return
+    it."""
     th.set_num_threads(1)  # one process per seed on a shared machine
-    eval_seeds = tuple(spec["eval_seeds"])
     sig = signature(learner, spec, env_kwargs, eval_seeds)
     store = run_store(Path(runs_dir))
     with tempfile.TemporaryDirectory() as log_folder:  # RL Zoo's monitor files and config copy: not results
-        hyperparams = entry_hyperparams(spec["algo"], spec["env_id"], spec.get("overrides", {}), env_kwargs)
-        model = build_model(spec["algo"], spec["env_id"], log_folder, seed=seed, env_kwargs=env_kwargs or None,
+        hyperparams = entry_hyperparams(spec.algo, spec.env_id, spec.overrides, env_kwargs)
+        model = build_model(spec.algo, spec.env_id, log_folder, seed=seed, env_kwargs=env_kwargs or None,
                             hyperparams=hyperparams or None)  # fmt: skip
         policy = mpc_policy(model)
         untrained = value_surface(policy) if policy is not None else None
 
         def point(m: Any) -> dict[str, Any]:
-            entry = evaluate(eval_agent(m), spec["env_id"], env_kwargs, eval_seeds, trace=True)
+            entry = evaluate(eval_agent(m), spec.env_id, env_kwargs, eval_seeds, trace=True)
             done = [{k: v for k, v in p.items() if k != "theta"} for p in curve.points]
             store.put(learner, sig, seed, {"seed": seed, "complete": False,
                                            "curve": [*done, {"steps": m.num_timesteps, **entry}]}, partial=True)  # fmt: skip
             return entry
 
-        curve = CurveCallback(spec["every"], point, at_start=True, timed=True)
+        curve = CurveCallback(spec.every, point, at_start=True, timed=True)
         t0 = time.perf_counter()
-        model.learn(spec["budget"], callback=curve)
+        model.learn(spec.budget, callback=curve)
         wall = time.perf_counter() - t0
         if curve.points[-1]["steps"] != model.num_timesteps:  # the budget is not a multiple of the spacing
             curve.points.append({"steps": model.num_timesteps, **point(model), "train_s": wall - curve.eval_time})
@@ -306,7 +326,7 @@ def first_reach(curve: list[dict[str, Any]], threshold: float, key: str, score: 
     return None if hit is None else hit[key]
 
 
-def summarise(spec: dict[str, Any], runs: list[dict[str, Any]], expert_return: float | None) -> dict[str, Any]:
+def summarise(spec: LearnerSpec, runs: list[dict[str, Any]], expert_return: float | None) -> dict[str, Any]:
     """Final success pooled and per seed, mean returns, and per seed the first crossings of each threshold and of
     Expert MPC's dense return (a target that the untrained DVMPC does not meet, unlike the success rates)."""
     finals = [r["curve"][-1] for r in runs]
@@ -314,7 +334,7 @@ def summarise(spec: dict[str, Any], runs: list[dict[str, Any]], expert_return: f
     out: dict[str, Any] = {
         "seeds": [r["seed"] for r in runs],
         "complete": [r.get("complete", False) for r in runs],
-        "budget": spec["budget"],
+        "budget": spec.budget,
         "final_steps": [f["steps"] for f in finals],
         "final_success": float(np.mean(pooled)) if pooled else float("nan"),
         "final_success_per_seed": [f["success"] for f in finals],
@@ -481,65 +501,62 @@ def yard_signature(env_kwargs: dict[str, Any], eval_seeds: tuple[int, ...]) -> d
     return {"env_kwargs": env_kwargs, "eval_seeds": list(eval_seeds)}
 
 
-def pending(specs: dict[str, Any], learners: list[str], runs_dir: Path, env_kwargs: dict[str, Any],
-            no_train: bool = False) -> Pending:  # fmt: skip
+def pending(specs: dict[str, LearnerSpec], learners: list[str], eval_seeds: tuple[int, ...], runs_dir: Path,
+            env_kwargs: dict[str, Any], no_train: bool = False) -> Pending:  # fmt: skip
     """The stored results of every (learner, seed) as ``learner -> seed -> result`` (``no_train``: partial ones too),
     and the calls that make the missing ones: a :class:`~dvmpc_experiments.scheduler.Task` of :func:`train_seed` per
     missing seed, costed by its env steps as the UGV's runs are (``runs.STEP_COST``), and of :func:`yardsticks` if
     they are not stored (``None`` otherwise, and with ``no_train``)."""
-    eval_seeds, store = specs["eval_seeds"], run_store(runs_dir)
+    store = run_store(runs_dir)
     results: dict[str, dict[int, dict]] = {name: {} for name in learners}
     tasks: dict[tuple[str, int], Task] = {}
     for name in learners:
         sig = signature(name, specs[name], env_kwargs, eval_seeds)
-        for seed in range(specs[name]["seeds"]):
+        for seed in range(specs[name].seeds):
             done = store.get(name, sig, seed)
             if done is None and no_train:
                 done = store.get(name, sig, seed, partial=True)
             if done is not None:
                 results[name][seed] = done
             elif not no_train:
-                spec = {**specs[name], "eval_seeds": eval_seeds}
-                cost = spec["budget"] * STEP_COST[spec["algo"]]
-                tasks[(name, seed)] = Task(cost, train_seed, (name, spec, seed, env_kwargs, str(runs_dir)))
+                cost = specs[name].budget * STEP_COST[specs[name].algo]
+                tasks[(name, seed)] = Task(cost, train_seed, (name, specs[name], seed, env_kwargs, str(runs_dir), eval_seeds))
     yard = store.get(YARDSTICKS, yard_signature(env_kwargs, eval_seeds))
     yard_task = None if (yard is not None or no_train) else Task(0.0, yardsticks, (env_kwargs, eval_seeds, str(runs_dir)))
     return results, tasks, yard_task
 
 
-def run_learners(specs: dict[str, Any], learners: list[str], runs_dir: Path, env_kwargs: dict[str, Any],
-                 scheduler: Scheduler, no_train: bool = False) -> tuple[dict, dict | None]:  # fmt: skip
+def run_learners(specs: dict[str, LearnerSpec], learners: list[str], eval_seeds: tuple[int, ...], runs_dir: Path,
+                 env_kwargs: dict[str, Any], scheduler: Scheduler, no_train: bool = False) -> tuple[dict, dict | None]:
     """Every (learner, seed) not stored yet, and the yardsticks, on the scheduler, the longest first (SAC); ``no_train``:
     only the stored runs, partial ones included."""
-    results, tasks, yard_task = pending(specs, learners, runs_dir, env_kwargs, no_train)
+    results, tasks, yard_task = pending(specs, learners, eval_seeds, runs_dir, env_kwargs, no_train)
     with scheduler as pool:
         made = pool.run([*tasks.values(), *([yard_task] if yard_task else [])])
     for (name, seed), result in zip(tasks, made, strict=False):
         results[name][seed] = result
         print(f"  cartpole {name} seed {seed}: final success {result['final']['success']:.0%}", flush=True)
-    yard = made[-1] if yard_task else run_store(runs_dir).get(YARDSTICKS, yard_signature(env_kwargs, specs["eval_seeds"]))
+    yard = made[-1] if yard_task else run_store(runs_dir).get(YARDSTICKS, yard_signature(env_kwargs, eval_seeds))
     return {name: [r[s] for s in sorted(r)] for name, r in results.items() if r}, yard
 
 
 def experiment_specs(quick: bool = False, seeds: int | None = None, learners: list[str] | None = None,
-                     variants: list[str] | None = None) -> tuple[dict[str, Any], list[str]]:
-    """The learners' specs (with ``eval_seeds``) and the learners to run, as :func:`experiment` takes them."""
+                     variants: list[str] | None = None) -> tuple[dict[str, LearnerSpec], list[str], tuple[int, ...]]:
+    """The learners' specs, the learners to run and the evaluation starts' seeds, as :func:`experiment` takes them."""
     learners = list(DEFAULT_LEARNERS) if learners is None else learners
-    specs: dict[str, Any] = learner_specs(quick)
+    specs = learner_specs(quick)
     learners = [*learners, *(add_variant(specs, v) for v in variants or [])]
-    for name in specs:
-        specs[name]["seeds"] = seeds or specs[name]["seeds"]
-    specs["eval_seeds"] = EVAL_SEEDS[:2] if quick else EVAL_SEEDS
-    return specs, learners
+    specs = {name: replace(spec, seeds=seeds or spec.seeds) for name, spec in specs.items()}
+    return specs, learners, EVAL_SEEDS[:2] if quick else EVAL_SEEDS
 
 
 def tasks(out: Path, cfg: Config) -> list[Task]:
     """The calls :func:`run` would make to train its missing runs and yardsticks (their results are stored, and
     :func:`run` then reuses them): ``python -m dvmpc_experiments all`` schedules them in one batch with the UGV's."""
-    specs, learners = experiment_specs(cfg.quick, cfg.seeds)
+    specs, learners, eval_seeds = experiment_specs(cfg.quick, cfg.seeds)
     runs_dir = out / NAME / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
-    _, missing, yard_task = pending(specs, learners, runs_dir, {})
+    _, missing, yard_task = pending(specs, learners, eval_seeds, runs_dir, {})
     return [*missing.values(), *([yard_task] if yard_task else [])]
 
 
@@ -560,17 +577,17 @@ def experiment(out: Path, quick: bool = False, seeds: int | None = None, schedul
     """
     env_kwargs = env_kwargs or {}
     scheduler = scheduler if scheduler is not None else Scheduler()
-    specs, learners = experiment_specs(quick, seeds, learners, variants)
+    specs, learners, eval_seeds = experiment_specs(quick, seeds, learners, variants)
     folder = out / NAME
     runs_dir = folder / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
-    all_runs, yard = run_learners(specs, learners, runs_dir, env_kwargs, scheduler, no_train)
+    all_runs, yard = run_learners(specs, learners, eval_seeds, runs_dir, env_kwargs, scheduler, no_train)
     expert_return = yard["expert"]["dense_return"] if yard else None
     summaries = {name: summarise(specs[name], runs, expert_return) for name, runs in all_runs.items()}
     ratios = {f"{kind} to {target}": step_ratio(summaries.get(f"sac_{kind}"), summaries.get(dv), target)
               for kind, dv in (("dense", "dvmpc_dense"), ("sparse", "dmpc_sparse"))
               for target in [f"{round(100 * t)}" for t in THRESHOLDS] + ["expert_return"]}  # fmt: skip
-    config = {"eval_seeds": list(specs["eval_seeds"]), "env_kwargs": env_kwargs, "learners": {n: specs[n] for n in all_runs},
+    config = {"eval_seeds": list(eval_seeds), "env_kwargs": env_kwargs, "learners": {n: specs[n].as_dict() for n in all_runs},
               "thresholds": list(THRESHOLDS), "quick": quick}  # fmt: skip
     # The per-seed records (curves, value surfaces) stay in their own files; the JSON names them rather than copy them.
     store = run_store(runs_dir)

@@ -33,6 +33,7 @@ def test_heading_wraps_count_the_passes_through_pi() -> None:
 
 def test_levels_and_the_first_point_that_reaches_them() -> None:
     assert thresholds(-4.0, -2.0) == {"Naive": -4.0, "half gap": -3.0, "Expert": -2.0}
+    assert thresholds(-4.0, -2.0, -0.5) == {"Naive": -4.0, "half gap": -3.0, "Expert": -2.0, "oracle": -0.5}
     steps, seconds, returns = [0, 10, 20], [0.0, 1.5, 3.0], [-3.0, -2.0, -1.0]
     assert first_reach(steps, seconds, returns, -2.0) == {"steps": 10, "train_s": 1.5}
     assert first_reach(steps, seconds, returns, -3.5) == {"steps": 0, "train_s": 0.0}
@@ -158,8 +159,9 @@ def test_the_quick_reproduction_writes_every_experiment(quick_all: Path, tmp_pat
     best = max(paths["model_free_final_returns"], key=paths["model_free_final_returns"].get)
     assert set(paths["controllers"]) == {"Naive", "Expert", "TDMPC", "DMPC", "sparse DMPC", best}
     efficiency = json.loads((tmp_path / "sample-efficiency" / "sample-efficiency.json").read_text())
-    assert set(efficiency["learners"]) == {"TDMPC", "DMPC", "SAC", "TD3", "PPO"}
-    assert efficiency["thresholds"]["Naive"] < efficiency["thresholds"]["half gap"] < efficiency["thresholds"]["Expert"]
+    assert set(efficiency["learners"]) == {"TDMPC", "DMPC", "TDMPC identified", "DMPC identified", "SAC", "TD3", "PPO"}
+    levels = efficiency["thresholds"]
+    assert levels["Naive"] < levels["half gap"] < levels["Expert"] < levels["oracle"]  # the oracle: the physical limit
     training = json.loads((tmp_path / "training" / "training.json").read_text())
     assert [s["curve"]["steps"] for s in training["runs"].values()] == [[0, 150, 300]] * 2
     summary = (tmp_path / "summary.md").read_text()

@@ -45,9 +45,17 @@ EXPERIMENTS: dict[str, Any] = {
 """Every experiment module: ``NAME``, ``RUNS`` (the training runs it needs), ``run(out, cfg)`` and ``markdown``."""
 
 
+def _steps_to(reach: list[dict[str, float] | None] | None) -> str:
+    """The median env steps of the seeds that reached a level ("-": not a learner)."""
+    if reach is None:
+        return "-"
+    hits = [r["steps"] for r in reach if r is not None]
+    return f"{np.median(hits):,.0f}" if hits else "not reached"
+
+
 def summary_rows(results: dict[str, dict[str, Any]], train_tau: float) -> list[list[str]]:
     """One row per controller: score and lateral RMSE at the training tau, where it first failed under mismatch, and
-    the env steps it needed to reach Expert's return."""
+    the env steps it needed to reach Expert's return and the oracle's."""
     ctrl = results["mismatch"]["controllers"]
     learners = results["sample-efficiency"]["learners"]
     rows = []
@@ -55,11 +63,9 @@ def summary_rows(results: dict[str, dict[str, Any]], train_tau: float) -> list[l
         at = c["per_tau"][str(train_tau)]
         failed = [c["first_off_track_tau"], c["first_loop_tau"]]
         first = min((t for t in failed if t is not None), default=None)
-        reach = learners.get(name, {}).get("reach", {}).get("Expert")
-        hits = [r["steps"] for r in reach or [] if r is not None]
-        to_expert = "-" if reach is None else (f"{np.median(hits):,.0f}" if hits else "not reached")
+        reach = [_steps_to(learners.get(name, {}).get("reach", {}).get(level)) for level in ("Expert", "oracle")]
         rows.append([name, f"{np.mean(at['score']):.2f}", f"{np.mean(at['lateral_rmse']):.3f}",
-                     "never" if first is None else f"{first:g}", to_expert])  # fmt: skip
+                     "never" if first is None else f"{first:g}", *reach])  # fmt: skip
     return rows
 
 
@@ -72,6 +78,7 @@ def write_summary(out: Path, cfg: Config, results: dict[str, dict[str, Any]], wa
         f"lateral RMSE at tau = {cfg.train_tau} [m]",
         "first leaves the track or loops at tau",
         "env steps to Expert's return (median)",
+        "env steps to the oracle's return (median)",
     ]
     rows = summary_rows(results, cfg.train_tau)
     parts = [f"# Experiments{' (quick)' if cfg.quick else ''}", "", "## The UGV (the paper's robot)", "",

@@ -248,7 +248,7 @@ def plot_paths_experiment(summary: Mapping[str, Any], out_file: Path) -> None:
 
 
 def plot_sample_efficiency(summary: Mapping[str, Any], out_file: Path) -> None:
-    """Every learner's curve against env steps and against training wall-clock seconds, with the three levels."""
+    """Every learner's curve against env steps and against training wall-clock seconds, with the levels."""
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(14, 4.8))
     linthresh = {"steps": min(s["eval_every"] for s in summary["learners"].values()), "wall": 1.0}
@@ -265,7 +265,7 @@ def plot_sample_efficiency(summary: Mapping[str, Any], out_file: Path) -> None:
         ax.set_yscale("symlog", linthresh=1.0)
         ax.set(xlabel=xlabel, ylabel="mean return on the evaluation set (dense)")
     axes[0].legend(fontsize=8)
-    fig.suptitle("Sample efficiency (dashed: Naive, half the Naive-to-Expert gap, Expert)")
+    fig.suptitle("Sample efficiency (dashed: Naive, half the Naive-to-Expert gap, Expert, the oracle)")
     _save(fig, out_file)
 
 

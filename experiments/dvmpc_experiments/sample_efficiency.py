@@ -2,10 +2,12 @@
 
 Every learner trains on the dense reward at the training tau and is scored during training on the same evaluation set:
 DVMPC every 1,000 env steps over 5 seeds, the model-free ones (SB3 from the packaged zoo configs) every 5,000 over 3
-seeds, with 100k steps for SAC and TD3 and 300k for PPO. The yardsticks are the default Naive and Expert MPC on the same
-episodes. For every learner and seed: the first evaluation whose mean return reaches Naive's, half the Naive-to-Expert
-gap, and Expert's, in env steps and in training wall-clock seconds (without the evaluations). The table gives the
-median over the seeds that reached it and how many did, or "not reached within B steps".
+seeds, with 100k steps for SAC and TD3 and 300k for PPO; beside them TDMPC and DMPC with the turning lag identified
+online (the run ``dvmpc_ident``). The yardsticks are the default Naive and Expert MPC on the same episodes, and the
+oracle (Naive with the plant's true lag in its model, the physical limit). For every learner and seed: the first
+evaluation whose mean return reaches Naive's, half the Naive-to-Expert gap, Expert's and the oracle's, in env steps and
+in training wall-clock seconds (without the evaluations). The table gives the median over the seeds that reached it and
+how many did, or "not reached within B steps".
 """
 
 from __future__ import annotations
@@ -21,14 +23,16 @@ from dvmpc_experiments.report import table, write
 from dvmpc_experiments.runs import curve_arrays, parallel, records_of, yardstick_returns
 
 NAME = "sample-efficiency"
-LEARNERS: dict[str, str] = {"TDMPC": "dvmpc", "DMPC": "dvmpc", "SAC": "sac", "TD3": "td3", "PPO": "ppo"}
+LEARNERS: dict[str, str] = {"TDMPC": "dvmpc", "DMPC": "dvmpc", "TDMPC identified": "dvmpc_ident",
+                             "DMPC identified": "dvmpc_ident", "SAC": "sac", "TD3": "td3", "PPO": "ppo"}  # fmt: skip
 """Each scored controller and the run it comes from."""
 RUNS: tuple[str, ...] = tuple(dict.fromkeys(LEARNERS.values()))
 
 
-def thresholds(naive: float, expert: float) -> dict[str, float]:
-    """The returns to reach: Naive's, half-way from Naive's to Expert's, Expert's."""
-    return {"Naive": naive, "half gap": naive + 0.5 * (expert - naive), "Expert": expert}
+def thresholds(naive: float, expert: float, oracle: float | None = None) -> dict[str, float]:
+    """The returns to reach: Naive's, half-way from Naive's to Expert's, Expert's, and the oracle's if given."""
+    levels = {"Naive": naive, "half gap": naive + 0.5 * (expert - naive), "Expert": expert}
+    return levels if oracle is None else {**levels, "oracle": oracle}
 
 
 def first_reach(steps: list[int], train_s: list[float], returns: list[float], level: float) -> dict[str, float] | None:
@@ -51,9 +55,9 @@ def worst_drop(steps: list[int], scores: list[float], after: int) -> dict[str, f
 
 def summarise(out: Path, cfg: Config) -> dict[str, Any]:
     """The yardsticks, every learner's curve, and per threshold the seeds' first points that reach it."""
-    tasks = [(cfg, name, "dense") for name in ("Naive", "Expert")]
-    naive, expert = (float(np.mean(returns)) for returns in parallel(cfg, yardstick_returns, tasks))
-    levels = thresholds(naive, expert)
+    tasks = [(cfg, name, "dense") for name in ("Naive", "Expert", "Naive oracle")]
+    naive, expert, oracle = (float(np.mean(returns)) for returns in parallel(cfg, yardstick_returns, tasks))
+    levels = thresholds(naive, expert, oracle)
     learners = {}
     for name, run in LEARNERS.items():
         curve = curve_arrays(records_of(out, cfg, run), name)
@@ -63,7 +67,8 @@ def summarise(out: Path, cfg: Config) -> dict[str, Any]:
         }
         learners[name] = {"run": run, "budget": cfg.runs[run].steps, "eval_every": cfg.runs[run].eval_every, "curve": curve,
                           "reach": reach}  # fmt: skip
-    return {"yardsticks": {"Naive": naive, "Expert": expert}, "thresholds": levels, "learners": learners}
+    yardsticks = {"Naive": naive, "Expert": expert, "Naive oracle": oracle}
+    return {"yardsticks": yardsticks, "thresholds": levels, "learners": learners}
 
 
 def _cell(reached: list[dict[str, float] | None], budget: int) -> str:

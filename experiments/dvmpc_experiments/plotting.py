@@ -187,11 +187,13 @@ def yardsticks(ax: Any, levels: Mapping[str, float]) -> None:
 
 
 def plot_mismatch(summary: Mapping[str, Any], out_file: Path) -> None:
-    """Return, lateral RMSE and score against tau per controller (mean and band over seeds; x: left the track)."""
+    """Return, lateral RMSE, score and cost over the oracle's against tau per controller (mean and band over seeds; x:
+    left the track); the cost ratio's axis is logarithmic, 1 being the physical limit."""
     plt = pyplot()
     taus = np.asarray(summary["taus"], dtype=float)
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4.4))
-    metrics = (("return", "mean return over the set"), ("lateral_rmse", "lateral RMSE [m]"), ("score", "score"))
+    fig, axes = plt.subplots(1, 4, figsize=(21, 4.6))
+    metrics = (("return", "mean return over the set"), ("lateral_rmse", "lateral RMSE [m]"), ("score", "score"),
+               ("oracle_cost_ratio", "cost / the oracle's (1: the physical limit)"))  # fmt: skip
     for name, c in summary["controllers"].items():
         per_tau = [c["per_tau"][str(t)] for t in summary["taus"]]
         for ax, (metric, _) in zip(axes, metrics, strict=True):
@@ -203,6 +205,7 @@ def plot_mismatch(summary: Mapping[str, Any], out_file: Path) -> None:
         ax.axvline(summary["train_tau"], color="k", lw=0.6, ls=":")
     axes[0].set_yscale("symlog", linthresh=1.0)
     axes[2].set_yscale("symlog", linthresh=1.0)
+    axes[3].set_yscale("log")
     axes[0].legend(fontsize=8)
     fig.suptitle("Model mismatch (x: left the track; dotted: the training tau)")
     _save(fig, out_file)

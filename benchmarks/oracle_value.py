@@ -2,8 +2,9 @@
 
 It separates the value's formulation from its learning. For each seed:
 
-1. Expert MPC (default settings) drives ``--episodes`` episodes of ``path="random"`` on the plant (tau 0.6, spread
-   starts). Every state whose discounted Monte-Carlo return is not cut short by the episode's end (the remainder
+1. Expert MPC (default settings; ``--collector naive``: Naive) drives ``--episodes`` episodes of ``path="random"`` on
+   the plant (tau 0.6, spread starts); with ``--model-lag``, the collector and the designs' MPCs have the plant's true
+   lag in their model. Every state whose discounted Monte-Carlo return is not cut short by the episode's end (the remainder
    weight ``gamma^(T - t)`` below ``--cut``, or the episode terminated) is kept with that return, and mirrored with
    the model's symmetry map, as the replay buffer would.
 2. Each value design (``--designs``: the paper's MLP, the package defaults and ablations) is regressed on those
@@ -21,6 +22,7 @@ defaults): a seed stored with the same settings is reused.
 
     python benchmarks/oracle_value.py                                  # every design, 5 seeds
     python benchmarks/oracle_value.py --designs mlp icnn --seeds 2 --tag quick
+    python benchmarks/oracle_value.py --designs default --model-lag --tag lagged   # the true lag in the model
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ import numpy as np
 import torch as th
 
 from dvmpc_experiments import scheduler
-from dvmpc_experiments.evaluation import ENV_IDS, baseline_policy, episode_scores, eval_episodes, evaluate
+from dvmpc_experiments.evaluation import ENV_IDS, baseline_policy, episode_scores, eval_episodes, evaluate, oracle_policy
 from dvmpc_experiments.report import write_tagged
 from dvmpc_experiments.store import RunStore, package_defaults
 from sb3_dvmpc import DVMPC, MpcPolicy
@@ -74,10 +76,12 @@ CONTROLLERS: dict[str, dict[str, Any]] = {"tdmpc": {"mode": "tdmpc"}, "dmpc": {"
 from the design's defaults."""
 
 
-def collect(seed: int, episodes: int, gamma: float, cut: float, tau: float) -> dict[str, np.ndarray]:
-    """Expert MPC's states and discounted Monte-Carlo returns on random paths (see the module docstring)."""
+def collect(seed: int, episodes: int, gamma: float, cut: float, tau: float, lagged: bool = False,
+            collector: str = "expert") -> dict[str, np.ndarray]:  # fmt: skip
+    """The ``collector`` MPC's states and discounted Monte-Carlo returns on random paths (see the module docstring);
+    ``lagged``: the collector with the plant's true lag in its model (an oracle: Naive's returns are the limit's)."""
     env = gym.make(ENV_IDS["dense"], path="random", turn_time_constant=tau)
-    expert = baseline_policy("expert", "dense", tau)
+    expert = oracle_policy(collector, "dense", tau) if lagged else baseline_policy(collector, "dense", tau)
     keep_last = math.ceil(math.log(cut) / math.log(gamma)) if gamma < 1 else 0
     obs_all, ret_all, ep_all = [], [], []
     for ep in range(episodes):
@@ -133,13 +137,16 @@ def run_seed(cfg: dict[str, Any], seed: int) -> dict[str, Any]:
     """Collect, fit every design and evaluate it at every horizon."""
     th.set_num_threads(1)
     th.manual_seed(seed)
-    data = collect(seed, cfg["episodes"], cfg["gamma"], cfg["cut"], cfg["tau"])
+    lagged = cfg.get("model_lag", False)
+    data = collect(seed, cfg["episodes"], cfg["gamma"], cfg["cut"], cfg["tau"], lagged, cfg.get("collector", "expert"))
     episodes = eval_episodes(cfg["n_spread"])
-    env = gym.make(ENV_IDS["dense"], path="random", turn_time_constant=cfg["tau"])
+    env = gym.make(ENV_IDS["dense"], path="random", turn_time_constant=cfg["tau"], model_turn_lag=lagged)
     out: dict[str, Any] = {"seed": seed, "n_states": len(data["returns"]), "designs": {}}
     for name in cfg["designs"]:
         t0 = time.perf_counter()
         model = DVMPC("MpcPolicy", env, gamma=cfg["gamma"], seed=seed, policy_kwargs=dict(cfg["design_kwargs"][name]))
+        if lagged:  # the plant's lag, as identification finds it
+            model.policy.set_model_parameters(np.array([cfg["tau"]]))
         stats = fit(model.policy, data, cfg["epochs"], seed, model.weight_decay)
         evals = {}
         for n in cfg["horizons"]:
@@ -235,6 +242,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cut", type=float, default=0.05, help="drop states whose cut-off remainder weighs more")
     parser.add_argument("--tau", type=float, default=0.6)
     parser.add_argument("--n-spread", type=int, default=2)
+    parser.add_argument("--model-lag", action="store_true",
+                        help="the designs plan with the plant's true lag, fitted to an oracle's returns")
+    parser.add_argument("--collector", choices=("expert", "naive"), default="expert",
+                        help="the MPC whose returns the values are fitted to (with --model-lag, the oracle's)")
     scheduler.add_arguments(parser)
     parser.add_argument("--tag", default="default")
     parser.add_argument("--out", type=Path, default=RESULTS)
@@ -249,6 +260,8 @@ def main(argv: list[str] | None = None) -> None:
         "designs": args.designs,
         "design_kwargs": {d: design_kwargs[d] for d in args.designs},
         **{k: getattr(args, k) for k in ("seeds", "episodes", "epochs", "horizons", "gamma", "cut", "tau", "n_spread")},
+        **({"model_lag": True} if args.model_lag else {}),  # absent at the defaults: the stored runs' keys stay
+        **({"collector": args.collector} if args.collector != "expert" else {}),
         "command": " ".join(["python benchmarks/oracle_value.py", *(argv if argv is not None else sys.argv[1:])]),
     }
     if 20 not in cfg["horizons"]:

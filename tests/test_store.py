@@ -125,3 +125,18 @@ def test_the_learning_benchmark_resumes_from_its_run_store(tmp_path: Path) -> No
     entries = read_tagged(out)
     assert entries["a"]["runs"] == entries["b"]["runs"] and entries["a"]["summary"] == entries["b"]["summary"]
     assert entries["a"]["runs"][0]["env_steps"] == 30 and "key" not in entries["a"]["runs"][0]
+
+
+def test_the_oracle_value_probe_collects_an_oracles_returns_with_model_lag() -> None:
+    """``oracle_value.collect(lagged=True)``: the collector plans with the plant's lag, so one episode's returns at
+    tau 0.6 are far better than the nominal collector's from the same start."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "oracle_value.py"
+    spec = importlib.util.spec_from_file_location("oracle_value_benchmark", path)
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    nominal = probe.collect(0, 1, 0.98, 0.05, 0.6, lagged=False, collector="naive")
+    oracle = probe.collect(0, 1, 0.98, 0.05, 0.6, lagged=True, collector="naive")
+    assert len(nominal["returns"]) == len(oracle["returns"]) > 0 and np.all(np.isfinite(oracle["returns"]))
+    assert oracle["returns"][0] > 0.5 * nominal["returns"][0]  # both negative: less than half the cost (-0.67, -2.43)

@@ -140,3 +140,14 @@ def test_the_oracle_value_probe_collects_an_oracles_returns_with_model_lag() -> 
     oracle = probe.collect(0, 1, 0.98, 0.05, 0.6, lagged=True, collector="naive")
     assert len(nominal["returns"]) == len(oracle["returns"]) > 0 and np.all(np.isfinite(oracle["returns"]))
     assert oracle["returns"][0] > 0.5 * nominal["returns"][0]  # both negative: less than half the cost (-0.67, -2.43)
+
+
+def test_writers_of_one_record_at_once_leave_a_whole_record(tmp_path: Path) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    store, key = RunStore(tmp_path), {"k": 1}
+    records = [{"seed": 0, "curve": [float(i)] * 2000} for i in range(8)]
+    with ThreadPoolExecutor(8) as pool:
+        list(pool.map(lambda r: store.put("w", key, 0, r), records))
+    assert store.get("w", key, 0)["curve"] in [r["curve"] for r in records]  # one writer's, whole
+    assert [p.name for p in tmp_path.iterdir()] == [store.path("w", key, 0).name]  # no temporary file left

@@ -8,6 +8,8 @@ import gzip
 import io
 import json
 import math
+import os
+import uuid
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -73,9 +75,10 @@ def read_json(path: Path) -> Any:
 
 def write_json(path: Path, data: Any) -> None:
     """Write ``data`` as JSON (gzipped if the name ends in ``.gz``, with no time stamp, so the same data give the same
-    bytes) through a temporary file, so that a reader (or a killed run) never sees half a file."""
+    bytes) through a temporary file of this process's own, so that a reader (or a killed run) never sees half a file,
+    and two writers of one record (a retried task on a cluster's shared folder) never write into each other's."""
     text = json.dumps(jsonable(data))
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
     if path.suffix == ".gz":
         with gzip.GzipFile(tmp, "wb", mtime=0) as f:
             f.write(text.encode())

@@ -80,11 +80,17 @@ def write_json(path: Path, data: Any) -> None:
     text = json.dumps(jsonable(data))
     tmp = path.with_name(f"{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
     if path.suffix == ".gz":
-        with gzip.GzipFile(tmp, "wb", mtime=0) as f:
-            f.write(text.encode())
+        _write_gzip(tmp, text)
     else:
         tmp.write_text(text)
     tmp.replace(path)
+
+
+def _write_gzip(path: Path, text: str) -> None:
+    """``text`` gzipped into ``path`` with neither a time stamp nor a file name in the header: the same text, the same
+    bytes, whatever temporary name it was written under."""
+    with open(path, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as f:
+        f.write(text.encode())
 
 
 RECORDS = "runs"
@@ -133,8 +139,7 @@ def write_tagged(path: Path, tag: str, entry: dict[str, Any]) -> None:
     heavy = {t: {k: significant(e[k], RECORD_DIGITS) for k in HEAVY if k in e} for t, e in data.items()}
     lines = [json.dumps({"tag": t, **h}, default=str) for t, h in heavy.items() if h]
     tmp = records_path(path).with_suffix(".tmp")
-    with gzip.GzipFile(tmp, "wb", mtime=0) as f:  # mtime 0: the same records give the same bytes
-        f.write(("\n".join(lines) + "\n").encode())
+    _write_gzip(tmp, "\n".join(lines) + "\n")  # the same records give the same bytes
     tmp.replace(records_path(path))
     path.write_text(json.dumps(summaries, indent=1, default=str))
 

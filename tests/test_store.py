@@ -139,7 +139,7 @@ def test_the_oracle_value_probe_collects_an_oracles_returns_with_model_lag() -> 
     nominal = probe.collect(0, 1, 0.98, 0.05, 0.6, lagged=False, collector="naive")
     oracle = probe.collect(0, 1, 0.98, 0.05, 0.6, lagged=True, collector="naive")
     assert len(nominal["returns"]) == len(oracle["returns"]) > 0 and np.all(np.isfinite(oracle["returns"]))
-    assert oracle["returns"][0] > 0.5 * nominal["returns"][0]  # both negative: less than half the cost (-0.67, -2.43)
+    assert oracle["returns"][0] > 0.5 * nominal["returns"][0]  # both negative: less than half the cost
 
 
 def test_writers_of_one_record_at_once_leave_a_whole_record(tmp_path: Path) -> None:

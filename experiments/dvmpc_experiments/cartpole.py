@@ -312,8 +312,9 @@ def yardsticks(env_kwargs: dict[str, Any], eval_seeds: tuple[int, ...], runs_dir
         out[mode] = evaluate(model.policy.clone(mode), DENSE_ID, env_kwargs, eval_seeds, trace=True)
         out[mode]["eval_wall_s"] = time.perf_counter() - t0
     out["solver"] = {k: model.policy._get_constructor_parameters().get(k) for k in ("horizon", "qp_solver", "sqp_iterations")}
-    run_store(Path(runs_dir)).put(YARDSTICKS, yard_signature(env_kwargs, eval_seeds), None, out)
-    return {**out, "signature": yard_signature(env_kwargs, eval_seeds)}
+    sig = yard_signature(env_kwargs, eval_seeds)
+    run_store(Path(runs_dir)).put(YARDSTICKS, sig, None, out)
+    return {**out, "signature": sig}
 
 
 # ---- summary ---------------------------------------------------------------------------------------------------------

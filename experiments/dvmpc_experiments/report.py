@@ -159,8 +159,8 @@ def significant(x: Any, digits: int = 3) -> Any:
 
 
 def save_figure(fig: Any, path: Path, dpi: int = 110) -> None:
-    """Save a matplotlib figure as a PNG of at most 256 colours (a line plot or a colour map needs no more), a third
-    of the size of matplotlib's true-colour file, so that the committed figures stay small."""
+    """Save a matplotlib figure as a PNG of at most 256 colours (a line plot or a colour map needs no more): a palette
+    image is a fraction of matplotlib's true-colour file, so that the committed figures stay small."""
     from PIL import Image
 
     buffer = io.BytesIO()

@@ -43,8 +43,9 @@ def _call(fn: Callable[..., Any], *args: Any) -> Any:
     return fn(*args)
 
 
-class _Done:
-    """A finished call, with the :class:`~concurrent.futures.Future` method the callers use."""
+class Done:
+    """A value already at hand (a call made here, or a stored result), with the :class:`~concurrent.futures.Future`
+    method the callers use."""
 
     def __init__(self, value: Any) -> None:
         self._value = value
@@ -129,7 +130,7 @@ class Scheduler:
         else:
             ray.init(address=self.address, log_to_driver=True, logging_level="ERROR")
 
-    def submit(self, fn: Callable[..., Any], *args: Any) -> Future | _Done | _RayFuture:
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future | Done | _RayFuture:
         """Start ``fn(*args)``; the returned object's ``result()`` waits for its value (and raises its error). Inside
         ``with``; outside it (or with one local worker) the call runs here and now."""
         if self.backend == "ray":
@@ -140,7 +141,7 @@ class Scheduler:
                 self._remote = ray.remote(num_cpus=1, max_retries=0)(_call)
             return _RayFuture(self._remote.remote(fn, *args))
         if self._pool is None:
-            return _Done(fn(*args))
+            return Done(fn(*args))
         return self._pool.submit(fn, *args)
 
     def map(self, fn: Callable[..., Any], tasks: Sequence[tuple[Any, ...]]) -> list[Any]:

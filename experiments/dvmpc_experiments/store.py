@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from dvmpc_experiments.report import jsonable, read_json, write_json
-from dvmpc_experiments.scheduler import Scheduler
+from dvmpc_experiments.scheduler import Done, Scheduler
 from sb3_dvmpc import DVMPC, MpcPolicy
 
 
@@ -195,7 +195,7 @@ class RunStore:
         then wait for them, so that the scheduler keeps every worker busy."""
         stored = None if fresh else self.get(name, key, seed)
         if stored is not None:
-            return _Stored({k: v for k, v in stored.items() if k != self.key_field})
+            return Done({k: v for k, v in stored.items() if k != self.key_field})
         return pool.submit(_run_and_put, self, name, key, seed, fn, args)
 
     def run(self, pool: Scheduler, name: str, key: Any, seeds: Iterable[int], fn: Callable[..., dict[str, Any]],
@@ -204,16 +204,6 @@ class RunStore:
         ``fn(*args, seed)`` on the scheduler for the others, each stored as it ends."""
         futures = [self.submit(pool, name, key, seed, fn, *args, fresh=fresh) for seed in seeds]
         return [f.result() for f in futures]
-
-
-class _Stored:
-    """A stored record behind the future method that :meth:`RunStore.submit`'s callers use."""
-
-    def __init__(self, record: dict[str, Any]) -> None:
-        self._record = record
-
-    def result(self) -> dict[str, Any]:
-        return self._record
 
 
 def _run_and_put(store: RunStore, name: str, key: Any, seed: int, fn: Callable[..., dict[str, Any]], args: tuple) -> dict:
